@@ -1,0 +1,33 @@
+"""VOiLA: vectorized online POMDP planning with learned diffusion models.
+
+The public API: problems (``make``, ``problems``), the interfaces (``WorldModel``, ``Task``,
+``ParticleBelief``, ``Planner``), planners and the online loop (``run_episode``).
+"""
+
+from voila.agent import EpisodeResult, StepRecord, run_episode
+from voila.belief import FilterConfig, ParticleBelief, systematic_resample
+from voila.envs.gym_env import register_envs
+from voila.planning import GreedyConfig, GreedyPlanner, Planner, make_planner
+from voila.pomdp import Task, WorldModel, unchecked
+from voila.problems import Problem, make, problems
+
+register_envs()
+
+__all__ = [
+    "EpisodeResult",
+    "FilterConfig",
+    "GreedyConfig",
+    "GreedyPlanner",
+    "ParticleBelief",
+    "Planner",
+    "Problem",
+    "StepRecord",
+    "Task",
+    "WorldModel",
+    "make",
+    "make_planner",
+    "problems",
+    "run_episode",
+    "systematic_resample",
+    "unchecked",
+]

@@ -1,0 +1,124 @@
+"""The online loop: plan -> act in the simulator -> observe -> update the belief -> repeat."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+
+from voila.belief import FilterConfig, ParticleBelief
+from voila.planning.base import Planner
+from voila.pomdp import WorldModel
+from voila.problems import Problem
+
+
+@dataclass
+class StepRecord:
+    """One step of an episode (plain Python values, ready for JSON)."""
+
+    t: int  # step index, from 0
+    state: list[float]  # true state before the action
+    action: int  # the planner's action
+    next_state: list[float]  # true state after the action
+    observation: list  # what the agent perceived after the action
+    reward: float  # R(s, a, s')
+    terminal: bool  # whether s' ended the episode
+    planner_info: dict  # what the planner reported (simulations, depth, time, ...)
+    belief: dict  # summary of the belief after the update (mean, std, ess, ...)
+    particles: list | None = None  # the updated belief's particles, if recorded
+
+
+@dataclass
+class EpisodeResult:
+    """A finished episode: its steps and totals."""
+
+    steps: list[StepRecord] = field(default_factory=list)  # one record per step taken
+    success: bool = False  # the task was completed within the step limit
+    discounted_return: float = 0.0  # sum_t gamma^t r_t
+    undiscounted_return: float = 0.0  # sum_t r_t
+    initial_particles: list | None = None  # b_0's particles, if recorded
+
+    @property
+    def num_steps(self) -> int:
+        return len(self.steps)
+
+    @property
+    def planning_time_per_step(self) -> float:
+        times = [s.planner_info.get("time_s", 0.0) for s in self.steps]
+        return sum(times) / max(len(times), 1)
+
+    def totals(self) -> dict:
+        """The episode's totals as a dict."""
+        return {
+            "success": self.success,
+            "discounted_return": self.discounted_return,
+            "undiscounted_return": self.undiscounted_return,
+            "steps": self.num_steps,
+            "planning_time_per_step": self.planning_time_per_step,
+        }
+
+
+def run_episode(
+    problem: Problem,
+    planner: Planner,
+    world_model: WorldModel,
+    belief: ParticleBelief,
+    *,
+    planning_time_s: float = 1.0,
+    filter_config: FilterConfig = FilterConfig(),
+    seed: int = 0,
+    initial_state: torch.Tensor | None = None,
+    max_steps: int | None = None,
+    record_particles: bool = False,
+    on_step: Callable[[StepRecord], None] | None = None,
+) -> EpisodeResult:
+    """Run one episode of ``problem``'s simulator (its true model, in float64) with ``planner``.
+
+    ``world_model`` is the agent's model for the belief update (the true one or a learned one);
+    ``belief`` the agent's initial belief. ``seed`` fixes the true initial state (unless
+    ``initial_state [S]`` is given), the simulator's noise and the filter's randomness.
+    """
+    task, simulator = problem.task, problem.world_model
+    sim_generator = torch.Generator().manual_seed(seed)
+    filter_generator = torch.Generator(belief.particles.device).manual_seed(seed + 1)
+    if initial_state is None:
+        state = task.sample_initial_states(1, generator=sim_generator).double()
+    else:
+        state = torch.as_tensor(initial_state, dtype=torch.float64).reshape(1, -1)
+    result = EpisodeResult(initial_particles=belief.particles.tolist() if record_particles else None)
+    discount = 1.0
+    for t in range(task.max_steps if max_steps is None else max_steps):
+        action, info = planner.plan(belief, planning_time_s)
+        actions = torch.tensor([action])
+        next_state = simulator.sample_next_states(state, actions, generator=sim_generator)
+        reward = float(task.reward(state, actions, next_state)[0])
+        terminal = bool(task.is_terminal(next_state)[0])
+        observation = simulator.sample_observations(next_state, actions, generator=sim_generator)
+        if not terminal:
+            obs = observation[0].to(belief.particles.device)
+            obs = obs.to(belief.particles.dtype) if obs.is_floating_point() else obs
+            belief = belief.update(world_model, action, obs, filter_config, generator=filter_generator)
+        record = StepRecord(
+            t=t,
+            state=state[0].tolist(),
+            action=action,
+            next_state=next_state[0].tolist(),
+            observation=observation[0].tolist(),
+            reward=reward,
+            terminal=terminal,
+            planner_info={k: v for k, v in info.items() if isinstance(v, (int, float, bool, str))},
+            belief={**belief.summary(), **{k: v for k, v in belief.info.items()}},
+            particles=belief.particles.tolist() if record_particles else None,
+        )
+        result.steps.append(record)
+        if on_step is not None:
+            on_step(record)
+        result.discounted_return += discount * reward
+        result.undiscounted_return += reward
+        discount *= task.discount
+        state = next_state
+        if terminal:
+            result.success = bool(task.is_success(next_state)[0])
+            break
+    return result

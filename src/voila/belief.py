@@ -1,0 +1,158 @@
+"""Weighted particle beliefs and the SIR (sequential importance resampling) filter.
+
+``ParticleBelief.update`` is literally predict, reweight, resample:
+1. predict: s'_i ~ T(s_i, a) with the world model's transition sampler (f_T when learned);
+2. reweight: log w_i <- log w_i + log Z(s'_i, a, o) / lambda (the learned l when learned);
+3. resample (low-variance / systematic) when the effective sample size falls below
+   ``resample_threshold * N``.
+
+Recovery: if after reweighting no particle has a finite weight (every log-likelihood is -inf or
+NaN: the observation is impossible under every particle), the filter keeps the predicted
+particles with their prior weights (the observation is ignored for this step) and reports
+``recovered=True`` in ``belief.info``. NaN log-likelihoods of single particles count as -inf.
+No NaN ever leaves the filter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from voila.pomdp import WorldModel, check_observations, check_states
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Parameters of the SIR update."""
+
+    lam: float = 1.0  # lambda: temperature dividing log-likelihoods (larger -> flatter weights)
+    resample_threshold: float = 0.5  # resample when ESS < threshold * N
+
+
+class ParticleBelief:
+    """A belief as N weighted particles: ``particles [N, S]``, ``log_weights [N]`` (normalised).
+
+    ``info`` holds what the last update did: ``ess`` (before resampling), ``resampled``,
+    ``recovered``, ``max_log_likelihood``.
+    """
+
+    def __init__(self, particles: torch.Tensor, log_weights: torch.Tensor | None = None, info: dict | None = None):
+        if not isinstance(particles, torch.Tensor) or particles.ndim != 2:
+            shape = list(particles.shape) if isinstance(particles, torch.Tensor) else type(particles).__name__
+            raise ValueError(f"particles must be a float tensor of shape [N, S], got {shape}")
+        check_states(particles, particles.shape[1], "particles")
+        n = particles.shape[0]
+        if n == 0:
+            raise ValueError("a ParticleBelief needs at least one particle, got 0")
+        if log_weights is None:
+            log_weights = torch.full((n,), -math.log(n), dtype=particles.dtype, device=particles.device)
+        else:
+            if not isinstance(log_weights, torch.Tensor) or not log_weights.is_floating_point():
+                raise TypeError("log_weights must be a float torch.Tensor of shape [N]")
+            if list(log_weights.shape) != [n]:
+                raise ValueError(f"log_weights must have shape [{n}] (one per particle), got {list(log_weights.shape)}")
+            if log_weights.device != particles.device:
+                raise ValueError(f"log_weights are on {log_weights.device} but particles on {particles.device}")
+            if bool(torch.isnan(log_weights).any()) or bool(torch.isposinf(log_weights).any()):
+                raise ValueError("log_weights contain NaN or +inf")
+            total = torch.logsumexp(log_weights, dim=0)
+            if not bool(torch.isfinite(total)):
+                raise ValueError("every log-weight is -inf: at least one particle needs a positive weight")
+            log_weights = log_weights - total
+        self.particles = particles
+        self.log_weights = log_weights
+        self.info = dict(info or {})
+
+    @property
+    def num_particles(self) -> int:
+        return self.particles.shape[0]
+
+    @property
+    def weights(self) -> torch.Tensor:
+        """Normalised weights ``[N]``."""
+        return self.log_weights.exp()
+
+    def effective_sample_size(self) -> float:
+        """ESS = 1 / sum_i w_i^2."""
+        return float(1.0 / (self.weights**2).sum())
+
+    def mean(self) -> torch.Tensor:
+        """Weighted mean state ``[S]``."""
+        return (self.weights[:, None] * self.particles).sum(dim=0)
+
+    def std(self) -> torch.Tensor:
+        """Weighted standard deviation per state dimension ``[S]``."""
+        centred = self.particles - self.mean()
+        return ((self.weights[:, None] * centred**2).sum(dim=0)).sqrt()
+
+    def summary(self) -> dict:
+        """Plain-Python summary for logs: mean, std, ESS, number of particles."""
+        return {
+            "mean": self.mean().tolist(),
+            "std": self.std().tolist(),
+            "ess": self.effective_sample_size(),
+            "num_particles": self.num_particles,
+        }
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """n states drawn with replacement by weight (low-variance): ``-> [n, S]``."""
+        return self.particles[systematic_resample(self.log_weights, n, generator)]
+
+    def to(self, device: torch.device | str) -> ParticleBelief:
+        return ParticleBelief(self.particles.to(device), self.log_weights.to(device), self.info)
+
+    def update(
+        self,
+        world_model: WorldModel,
+        action: int,
+        observation: torch.Tensor,
+        config: FilterConfig = FilterConfig(),
+        generator: torch.Generator | None = None,
+    ) -> ParticleBelief:
+        """The SIR update b' = tau(b, a, o) (see the module docstring): returns a new belief.
+
+        ``observation`` is one observation ``[*obs_shape]`` (or ``[1, *obs_shape]``).
+        """
+        n = self.num_particles
+        if not 0 <= int(action) < world_model.num_actions:
+            raise ValueError(f"action {action} is outside the valid range 0..{world_model.num_actions - 1}")
+        if config.lam <= 0:
+            raise ValueError(f"lambda must be > 0, got {config.lam}")
+        obs_shape = tuple(world_model.obs_shape)
+        if not isinstance(observation, torch.Tensor):
+            raise TypeError(f"observation must be a torch.Tensor of shape {list(obs_shape)}")
+        if tuple(observation.shape) == obs_shape:
+            observation = observation[None]
+        check_observations(observation, obs_shape, 1, "observation")
+        actions = torch.full((n,), int(action), dtype=torch.long, device=self.particles.device)
+        predicted = world_model.sample_next_states(self.particles, actions, generator=generator)
+        observations = observation.to(self.particles.device).expand(n, *obs_shape)
+        log_lik = world_model.log_likelihood(predicted, actions, observations).to(self.log_weights.dtype)
+        log_lik = torch.nan_to_num(log_lik, nan=-float("inf"), posinf=torch.finfo(log_lik.dtype).max)
+        log_weights = self.log_weights + log_lik / config.lam
+        total = torch.logsumexp(log_weights, dim=0)
+        recovered = not bool(torch.isfinite(total))
+        log_weights = self.log_weights if recovered else log_weights - total
+        ess = float(1.0 / (log_weights.exp() ** 2).sum())
+        resampled = ess < config.resample_threshold * n
+        if resampled:
+            predicted = predicted[systematic_resample(log_weights, n, generator)]
+            log_weights = torch.full_like(log_weights, -math.log(n))
+        info = {"ess": ess, "resampled": resampled, "recovered": recovered, "max_log_likelihood": float(log_lik.max())}
+        return ParticleBelief(predicted, log_weights, info)
+
+
+def systematic_resample(log_weights: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Low-variance resampling: n indices into ``log_weights [N]`` -> ``[n]`` int64.
+
+    One uniform offset u ~ U[0, 1/n); index i picks the particle whose cumulative weight first
+    exceeds u + i / n.
+    """
+    weights = torch.softmax(log_weights.double(), dim=0)
+    cumulative = torch.cumsum(weights, dim=0)
+    cumulative[-1] = 1.0
+    offset = torch.rand((), generator=generator, device=log_weights.device, dtype=torch.float64)
+    positions = (offset + torch.arange(n, device=log_weights.device, dtype=torch.float64)) / n
+    return torch.searchsorted(cumulative, positions, right=True).clamp(max=log_weights.shape[0] - 1)

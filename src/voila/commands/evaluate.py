@@ -1,0 +1,46 @@
+"""``voila evaluate``: N episodes of a planner, summary JSON and a Markdown table."""
+
+from voila.experiments.evaluate import EvaluationConfig, evaluate, markdown_table
+from voila.planning import PLANNERS
+from voila.problems import make
+
+
+def add_evaluation_options(parser, episodes: int, planning_time: float, planner: str) -> None:
+    """The options shared by every command that runs episodes."""
+    parser.add_argument("--planner", default=planner, help=f"planner name ({', '.join(sorted(PLANNERS))})")
+    parser.add_argument("--model", default="true", help="'true' (the simulator's model) or a learned model directory")
+    parser.add_argument("--episodes", type=int, default=episodes, help="number of test runs")
+    parser.add_argument("--planning-time", type=float, default=planning_time, help="planning seconds per step")
+    parser.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
+    parser.add_argument("--particles", type=int, default=2000, help="particles of the agent's belief")
+    parser.add_argument("--lam", type=float, default=1.0, help="lambda: temperature of the filter's weights")
+    parser.add_argument("--device", default="cpu", help="torch device of the belief and the planner")
+
+
+def config_from(args) -> EvaluationConfig:
+    return EvaluationConfig(
+        planner=args.planner,
+        model=args.model,
+        episodes=args.episodes,
+        planning_time_s=args.planning_time,
+        seed=args.seed,
+        num_particles=args.particles,
+        lam=args.lam,
+        device=args.device,
+    )
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("evaluate", help="run a planner for N episodes and summarise")
+    parser.add_argument("problem", help="problem name (see `voila envs`)")
+    add_evaluation_options(parser, episodes=100, planning_time=1.0, planner="greedy")
+    parser.add_argument("--json", default=None, help="write the summary here (episodes are logged beside it)")
+    parser.set_defaults(func=run)
+
+
+def run(args) -> None:
+    problem = make(args.problem)
+    results = evaluate(problem, config_from(args), json_path=args.json)
+    print(markdown_table(results, title=f"{args.planner} / model {args.model} on {args.problem}"))
+    if args.json:
+        print(f"summary written to {args.json}")

@@ -1,0 +1,1 @@
+"""Simulators: each gives a true WorldModel, a Task and a Gymnasium environment."""

@@ -1,0 +1,207 @@
+"""FloorPositioning (the paper's simple benchmark), exactly as ``shared/specs/floor_positioning.md``.
+
+A point robot in a 2 m x 1 m arena split by a horizontal middle wall into a lower and an upper
+floor. State (x, y); 9 actions, action k moves by 0.05 * ((k % 3) - 1, (k // 3) - 1) (k = 4 is
+STAY); observations are the 4 distances [left, down, right, up] to the nearest wall or border
+with N(0, 0.01^2) noise. The vertical readings are identical on both floors; only within 0.1 m
+of a floor's bottom or top does a short vertical wall reveal which floor the robot is on.
+
+All computations run in the dtype and on the device of the input states.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from voila.pomdp import Task, WorldModel, check_actions, check_observations, check_states, default_device
+
+ARENA_WIDTH = 2.0
+ARENA_HEIGHT = 1.0
+MIDDLE_WALL_Y = 0.5
+# Short vertical walls (x, y_lo, y_hi): two on the lower floor, two on the upper floor.
+SHORT_WALLS = ((0.4, 0.0, 0.1), (0.4, 0.4, 0.5), (1.2, 0.5, 0.6), (1.2, 0.9, 1.0))
+STEP = 0.05
+NUM_ACTIONS = 9
+STAY = 4
+OBS_STD = 0.01
+GOAL_RADIUS_SQ = 0.01  # goal test: squared distance + GOAL_EPS <= GOAL_RADIUS_SQ (radius 0.1 m)
+GOAL_EPS = 1e-6
+# Goal centres (lower floor, upper floor). The true goals are also part of the world: a move
+# whose end point lies in the true goal of the robot's floor is never blocked.
+TRUE_GOALS = ((2.0, 0.25), (0.0, 0.75))
+FALSE_GOALS = ((0.0, 0.25), (2.0, 0.75))
+
+
+def action_deltas(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """The displacement of each action: ``[9, 2]``, row k = 0.05 * ((k % 3) - 1, (k // 3) - 1)."""
+    k = torch.arange(NUM_ACTIONS, device=device)
+    return torch.stack([(k % 3) - 1, (k // 3) - 1], dim=1).to(dtype) * STEP
+
+
+def on_lower_floor(states: torch.Tensor) -> torch.Tensor:
+    """``[B, 2] -> [B]`` bool: y <= 0.5."""
+    return states[:, 1] <= MIDDLE_WALL_Y
+
+
+def goal_centres(lower_floor: torch.Tensor, goals: Sequence[Sequence[float]], like: torch.Tensor) -> torch.Tensor:
+    """The centre of each state's floor's goal, exact in ``like``'s dtype: ``[B] -> [B, 2]``.
+
+    ``goals`` is ((x, y) of the lower floor's goal, (x, y) of the upper floor's goal).
+    """
+    lower_goal, upper_goal = (torch.tensor(g, dtype=like.dtype, device=like.device) for g in goals)
+    return torch.where(lower_floor[:, None], lower_goal, upper_goal)
+
+
+def in_goal(points: torch.Tensor, lower_floor: torch.Tensor, goals: Sequence[Sequence[float]]) -> torch.Tensor:
+    """Goal test of ``points [B, 2]`` against the goal of each point's floor: ``-> [B]`` bool.
+
+    ``goals`` as in :func:`goal_centres`.
+    """
+    centres = goal_centres(lower_floor, goals, points)
+    dist_sq = ((points - centres) ** 2).sum(dim=1)
+    return dist_sq + GOAL_EPS <= GOAL_RADIUS_SQ
+
+
+def _walls(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    walls = torch.tensor(SHORT_WALLS, dtype=dtype, device=device)
+    return walls[:, 0], walls[:, 1], walls[:, 2]
+
+
+def next_states_of(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """The deterministic transition: ``[B, 2], [B] -> [B, 2]``.
+
+    A move is blocked (state unchanged) if its end point leaves the arena, crosses the middle
+    wall, or crosses a short wall's x while the start or end y lies strictly inside that wall's
+    band; a move whose end point is in the true goal of the robot's floor is never blocked.
+    """
+    attempted = states + action_deltas(states.dtype, states.device)[actions]
+    cx, cy = states[:, 0], states[:, 1]
+    nx, ny = attempted[:, 0], attempted[:, 1]
+    blocked = (nx < 0) | (nx > ARENA_WIDTH) | (ny < 0) | (ny > ARENA_HEIGHT)
+    blocked |= ((cy <= MIDDLE_WALL_Y) & (ny > MIDDLE_WALL_Y)) | ((cy >= MIDDLE_WALL_Y) & (ny < MIDDLE_WALL_Y))
+    wx, lo, hi = _walls(states.dtype, states.device)
+    cx_, cy_, nx_, ny_ = cx[:, None], cy[:, None], nx[:, None], ny[:, None]
+    crosses_x = ((cx_ <= wx) & (nx_ > wx)) | ((cx_ >= wx) & (nx_ < wx))
+    in_band = ((lo < cy_) & (cy_ < hi)) | ((lo < ny_) & (ny_ < hi))
+    blocked |= (crosses_x & in_band).any(dim=1)
+    passes = ~blocked | in_goal(attempted, on_lower_floor(states), TRUE_GOALS)
+    return torch.where(passes[:, None], attempted, states)
+
+
+def observation_means(states: torch.Tensor) -> torch.Tensor:
+    """Noise-free readings [left, down, right, up] of ``states [B, 2] -> [B, 4]`` (strict tests)."""
+    x, y = states[:, 0], states[:, 1]
+    wx, lo, hi = _walls(states.dtype, states.device)
+    x_, y_ = x[:, None], y[:, None]
+    in_band = (lo < y_) & (y_ < hi)
+    inf = torch.tensor(math.inf, dtype=states.dtype, device=states.device)
+    left = torch.minimum(x, torch.where(in_band & (x_ > wx), x_ - wx, inf).amin(dim=1))
+    right = torch.minimum(ARENA_WIDTH - x, torch.where(in_band & (x_ < wx), wx - x_, inf).amin(dim=1))
+    under_middle_wall = (x > 0) & (x < ARENA_WIDTH)
+    down = torch.where(under_middle_wall & (y > MIDDLE_WALL_Y), torch.minimum(y, y - MIDDLE_WALL_Y), y)
+    up = torch.where(
+        under_middle_wall & (y < MIDDLE_WALL_Y), torch.minimum(ARENA_HEIGHT - y, MIDDLE_WALL_Y - y), ARENA_HEIGHT - y
+    )
+    return torch.stack([left, down, right, up], dim=1)
+
+
+class FloorPositioningWorld(WorldModel):
+    """The true world model of FloorPositioning: deterministic T, Gaussian Z (exact log-density)."""
+
+    state_dim = 2
+    obs_shape = (4,)
+    num_actions = NUM_ACTIONS
+
+    def sample_next_states(
+        self, states: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """s' = T(s, a) (deterministic): ``[B, 2], [B] -> [B, 2]``."""
+        check_states(states, 2)
+        check_actions(actions, NUM_ACTIONS, states.shape[0])
+        return next_states_of(states, actions)
+
+    def sample_observations(
+        self, next_states: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """o = readings(s') + N(0, 0.01^2 I): ``[B, 2], [B] -> [B, 4]``."""
+        check_states(next_states, 2, "next_states")
+        check_actions(actions, NUM_ACTIONS, next_states.shape[0])
+        means = observation_means(next_states)
+        noise = torch.randn(means.shape, generator=generator, dtype=means.dtype, device=means.device)
+        return means + OBS_STD * noise
+
+    def log_likelihood(
+        self, next_states: torch.Tensor, actions: torch.Tensor, observations: torch.Tensor
+    ) -> torch.Tensor:
+        """Exact Gaussian log-density log Z(s', a, o): ``[B, 2], [B], [B, 4] -> [B]``."""
+        check_states(next_states, 2, "next_states")
+        check_actions(actions, NUM_ACTIONS, next_states.shape[0])
+        check_observations(observations, self.obs_shape, next_states.shape[0])
+        z = (observations - observation_means(next_states).to(observations.dtype)) / OBS_STD
+        return -0.5 * (z**2).sum(dim=1) - 4 * math.log(OBS_STD * math.sqrt(2 * math.pi))
+
+
+@dataclass(frozen=True)
+class FloorPositioningTask(Task):
+    """The paper's task over the FloorPositioning world; goals and rewards may be varied.
+
+    Rewards: ``goal_reward`` on reaching the true goal of the robot's floor (terminal);
+    ``step_reward`` on every non-terminal step, plus ``false_goal_reward`` on a step whose
+    attempted end point (s + move, before any blocking) enters the false goal's radius from
+    outside it. A variant's goals change reward and termination only: the world (and so any
+    world model, true or learned) stays the same.
+    """
+
+    true_goals: tuple[tuple[float, float], tuple[float, float]] = TRUE_GOALS  # (lower-floor, upper-floor) centres
+    false_goals: tuple[tuple[float, float], tuple[float, float]] = FALSE_GOALS  # (lower-floor, upper-floor) centres
+    goal_reward: float = 100.0  # on reaching the true goal
+    false_goal_reward: float = -100.0  # on entering the false goal's radius
+    step_reward: float = -1.0  # on every non-terminal step
+    discount: float = 0.99  # gamma
+    max_steps: int = 200  # episode length limit
+    num_actions: int = NUM_ACTIONS  # 8 compass moves and STAY
+
+    def sample_initial_states(
+        self, n: int, generator: torch.Generator | None = None, device: torch.device | str | None = None
+    ) -> torch.Tensor:
+        """b_0: x ~ U[0.8, 1.2], y ~ U[0.1, 0.4] or U[0.6, 0.9] with probability 1/2 each: ``-> [n, 2]``."""
+        device = default_device(generator, device)
+        u = torch.rand(n, 3, generator=generator, device=device)
+        x = 0.8 + 0.4 * u[:, 0]
+        y = 0.1 + 0.3 * u[:, 1] + 0.5 * (u[:, 2] < 0.5)
+        return torch.stack([x, y], dim=1)
+
+    def is_terminal(self, next_states: torch.Tensor) -> torch.Tensor:
+        """In the true goal of the state's floor: ``[B, 2] -> [B]`` bool."""
+        check_states(next_states, 2, "next_states")
+        return in_goal(next_states, on_lower_floor(next_states), self.true_goals)
+
+    def reward(self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
+        """R(s, a, s'): ``[B, 2], [B], [B, 2] -> [B]``."""
+        check_states(states, 2)
+        check_actions(actions, NUM_ACTIONS, states.shape[0])
+        check_states(next_states, 2, "next_states")
+        lower = on_lower_floor(states)
+        attempted = states + action_deltas(states.dtype, states.device)[actions]
+        entered_false = ~in_goal(states, lower, self.false_goals) & in_goal(attempted, lower, self.false_goals)
+        ongoing = self.step_reward + self.false_goal_reward * entered_false.to(states.dtype)
+        return torch.where(self.is_terminal(next_states), self.goal_reward, ongoing)
+
+    def heuristic_value(self, states: torch.Tensor) -> torch.Tensor:
+        """An optimistic value of a known state, walls ignored: ``[B, 2] -> [B]``.
+
+        n = the fewest 8-compass moves that can reach the square of half-width 0.1 around the
+        true goal (which contains the goal's disc), at least 1; value = n - 1 step rewards, then
+        the goal reward, discounted. Terminal states are worth 0.
+        """
+        centres = goal_centres(on_lower_floor(states), self.true_goals, states)
+        chebyshev = (states - centres).abs().amax(dim=1)
+        n = torch.ceil((chebyshev - math.sqrt(GOAL_RADIUS_SQ)) / STEP - 1e-6).clamp(min=1)
+        g = self.discount
+        discounted_n_minus_1 = g ** (n - 1)
+        value = self.step_reward * (1 - discounted_n_minus_1) / (1 - g) + discounted_n_minus_1 * self.goal_reward
+        return torch.where(self.is_terminal(states), torch.zeros_like(value), value)

@@ -1,0 +1,1 @@
+"""Evaluation runs, tables and plots."""

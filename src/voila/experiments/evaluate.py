@@ -1,0 +1,141 @@
+"""Evaluation runs: N episodes of a planner on a problem, their summary, JSON and a Markdown table.
+
+Finished episodes are appended to ``<json>.episodes.jsonl`` as they end, so an interrupted run
+resumes where it stopped (episodes of another configuration in that file are not reused), and
+the summary JSON is written only once every episode is done.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from voila.agent import run_episode
+from voila.belief import FilterConfig
+from voila.planning import make_planner
+from voila.pomdp import WorldModel
+from voila.problems import Problem
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """What an evaluation run does."""
+
+    planner: str = "greedy"  # planner name (voila.planning.PLANNERS)
+    model: str = "true"  # "true" (the simulator's model) or a learned model's directory
+    episodes: int = 100  # number of test runs
+    planning_time_s: float = 1.0  # planning budget per step
+    seed: int = 0  # episode i uses seed + i (initial state, noise, filter, planner)
+    num_particles: int = 2000  # particles of the agent's belief
+    lam: float = 1.0  # lambda of the SIR filter
+    device: str = "cpu"  # where the belief and the planner run
+
+
+def resolve_world_model(problem: Problem, model: str, device: str = "cpu") -> WorldModel:
+    """``"true"`` -> the problem's true model; otherwise a learned model's directory."""
+    if model == "true":
+        return problem.world_model
+    if not Path(model).is_dir():
+        raise FileNotFoundError(f"--model must be 'true' or a trained model's directory; {model!r} is neither")
+    from voila.learning import load_world_model
+
+    return load_world_model(model, device=device)
+
+
+def summarize(episodes: list[dict]) -> dict:
+    """Success rate, mean and standard error of the discounted return, steps, planning time."""
+    n = len(episodes)
+    returns = [e["discounted_return"] for e in episodes]
+    se = statistics.stdev(returns) / math.sqrt(n) if n > 1 else 0.0
+    return {
+        "episodes": n,
+        "success_rate": sum(e["success"] for e in episodes) / n,
+        "discounted_return_mean": statistics.fmean(returns),
+        "discounted_return_se": se,
+        "steps_mean": statistics.fmean(e["steps"] for e in episodes),
+        "planning_time_per_step_mean": statistics.fmean(e["planning_time_per_step"] for e in episodes),
+    }
+
+
+def markdown_table(summary: dict, title: str = "") -> str:
+    """A two-column Markdown table of a summary."""
+    rows = [
+        ("episodes", f"{summary['episodes']}"),
+        ("success rate (%)", f"{100 * summary['success_rate']:.1f}"),
+        (
+            "avg total discounted reward",
+            f"{summary['discounted_return_mean']:.1f} +- {summary['discounted_return_se']:.1f}",
+        ),
+        ("steps (mean)", f"{summary['steps_mean']:.1f}"),
+        ("planning time per step (s)", f"{summary['planning_time_per_step_mean']:.3f}"),
+    ]
+    lines = [f"| {title or 'metric'} | value |", "|---|---|", *(f"| {k} | {v} |" for k, v in rows)]
+    return "\n".join(lines)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def evaluate(
+    problem: Problem,
+    config: EvaluationConfig,
+    json_path: str | Path | None = None,
+    progress: bool = True,
+    world_model: WorldModel | None = None,
+    on_episode: Callable[[int, dict], None] | None = None,
+) -> dict:
+    """Run ``config.episodes`` episodes; returns ``{**summary, "config": ..., "per_episode": [...]}``."""
+    if config.episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {config.episodes}")
+    world_model = world_model or resolve_world_model(problem, config.model, config.device)
+    header = {"problem": problem.name, **asdict(config)}
+    done: list[dict] = []
+    log_path = Path(str(json_path) + ".episodes.jsonl") if json_path else None
+    if log_path is not None:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        if log_path.exists():
+            lines = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+            if lines and lines[0].get("header") == header:
+                done = [line["episode"] for line in lines[1:]][: config.episodes]
+        if not done:
+            log_path.write_text(json.dumps({"header": header}) + "\n")
+    bar = tqdm(total=config.episodes, initial=len(done), desc=f"{config.planner} on {problem.name}", disable=not progress)
+    for i in range(len(done), config.episodes):
+        seed = config.seed + i
+        planner = make_planner(config.planner, problem.task, world_model, seed=seed)
+        generator = torch.Generator(config.device).manual_seed(seed + 2)
+        belief = problem.initial_belief(config.num_particles, generator=generator, device=config.device)
+        result = run_episode(
+            problem,
+            planner,
+            world_model,
+            belief,
+            planning_time_s=config.planning_time_s,
+            filter_config=FilterConfig(lam=config.lam),
+            seed=seed,
+        )
+        episode = {"index": i, "seed": seed, **result.totals()}
+        done.append(episode)
+        if log_path is not None:
+            with log_path.open("a") as f:
+                f.write(json.dumps({"episode": episode}) + "\n")
+        if on_episode is not None:
+            on_episode(i, episode)
+        bar.update(1)
+        bar.set_postfix(success=f"{sum(e['success'] for e in done)}/{len(done)}", ret=f"{episode['discounted_return']:.1f}")
+    bar.close()
+    results = {**summarize(done), "config": header, "per_episode": done}
+    if json_path is not None:
+        _atomic_write_text(Path(json_path), json.dumps(results, indent=2))
+    return results

@@ -1,0 +1,159 @@
+"""The interfaces every problem, model and planner speaks, and their tensor conventions.
+
+Everything batched has a leading dimension B and lives on the device of its inputs:
+states are float tensors ``[B, S]``, actions int64 ``[B]`` (ids ``0 .. num_actions - 1``),
+observations ``[B, *obs_shape]`` (float, or uint8 images). No method loops over B in Python.
+
+A :class:`WorldModel` is the part that gets learned (T and Z of the POMDP); a :class:`Task` is
+the part that is known (initial belief, reward, termination, discount). The simulator's true
+world model and a learned one are interchangeable behind :class:`WorldModel`.
+
+Input checks: the ``check_*`` functions raise a ``ValueError`` / ``TypeError`` that names what is
+wrong. Shape and dtype checks are free; value checks (NaN, action range) read the tensor, so the
+planner's inner loop switches them off with :func:`unchecked`.
+"""
+
+from __future__ import annotations
+
+import abc
+import contextlib
+from collections.abc import Iterator, Sequence
+
+import torch
+
+_VALUE_CHECKS = True
+
+
+@contextlib.contextmanager
+def unchecked() -> Iterator[None]:
+    """Skip the value checks (NaN, action range) inside the block; shape checks stay on.
+
+    Used by planners around their inner loop, where inputs are produced by trusted code and a
+    value check would cost a read of the tensor (a device sync on CUDA) per call.
+    """
+    global _VALUE_CHECKS
+    previous, _VALUE_CHECKS = _VALUE_CHECKS, False
+    try:
+        yield
+    finally:
+        _VALUE_CHECKS = previous
+
+
+def value_checks_enabled() -> bool:
+    """Whether the value checks run (False inside :func:`unchecked`)."""
+    return _VALUE_CHECKS
+
+
+def check_states(states: torch.Tensor, state_dim: int, name: str = "states") -> None:
+    """Check that ``states`` is a finite float tensor ``[B, state_dim]``."""
+    if not isinstance(states, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor of shape [B, {state_dim}], got {type(states).__name__}")
+    if not states.is_floating_point():
+        raise TypeError(f"{name} must be a float tensor, got dtype {states.dtype}")
+    if states.ndim != 2 or states.shape[1] != state_dim:
+        raise ValueError(f"{name} must have shape [B, {state_dim}], got {list(states.shape)}")
+    if _VALUE_CHECKS and not bool(torch.isfinite(states).all()):
+        raise ValueError(f"{name} contain NaN or infinite values; every state must be finite")
+
+
+def check_actions(actions: torch.Tensor, num_actions: int, batch: int, name: str = "actions") -> None:
+    """Check that ``actions`` is an integer tensor ``[batch]`` with ids in ``[0, num_actions)``."""
+    if not isinstance(actions, torch.Tensor):
+        raise TypeError(f"{name} must be an int64 torch.Tensor of shape [{batch}], got {type(actions).__name__}")
+    if actions.dtype.is_floating_point or actions.dtype.is_complex or actions.dtype == torch.bool:
+        raise TypeError(f"{name} must be an integer (int64) tensor of action ids, got dtype {actions.dtype}")
+    if actions.ndim != 1 or actions.shape[0] != batch:
+        raise ValueError(f"{name} must have shape [{batch}] (one id per state), got {list(actions.shape)}")
+    if _VALUE_CHECKS and batch > 0:
+        lo, hi = int(actions.min()), int(actions.max())
+        if lo < 0 or hi >= num_actions:
+            bad = lo if lo < 0 else hi
+            raise ValueError(f"{name} contain id {bad}, outside the valid range 0..{num_actions - 1}")
+
+
+def check_observations(
+    observations: torch.Tensor, obs_shape: Sequence[int], batch: int, name: str = "observations"
+) -> None:
+    """Check that ``observations`` is ``[batch, *obs_shape]``, float without NaN, or uint8."""
+    expected = [batch, *obs_shape]
+    if not isinstance(observations, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor of shape {expected}, got {type(observations).__name__}")
+    if list(observations.shape) != expected:
+        raise ValueError(f"{name} must have shape {expected}, got {list(observations.shape)}")
+    if observations.dtype == torch.uint8:
+        return
+    if not observations.is_floating_point():
+        raise TypeError(f"{name} must be a float (or uint8 image) tensor, got dtype {observations.dtype}")
+    if _VALUE_CHECKS and bool(torch.isnan(observations).any()):
+        raise ValueError(f"{name} contain NaN values")
+
+
+class WorldModel(abc.ABC):
+    """The POMDP's transition and observation model, T and Z, as batched samplers.
+
+    Implementations: the simulators' true models (``voila.envs``) and the learned models
+    (``voila.learning``). Planners and filters only call the three methods below.
+    """
+
+    state_dim: int
+    obs_shape: tuple[int, ...]
+    num_actions: int
+
+    @abc.abstractmethod
+    def sample_next_states(
+        self, states: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """s' ~ T(s, a, .): ``[B, S], [B] -> [B, S]``."""
+
+    @abc.abstractmethod
+    def sample_observations(
+        self, next_states: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """o ~ Z(s', a, .): ``[B, S], [B] -> [B, *obs_shape]``."""
+
+    @abc.abstractmethod
+    def log_likelihood(
+        self, next_states: torch.Tensor, actions: torch.Tensor, observations: torch.Tensor
+    ) -> torch.Tensor:
+        """log Z(s', a, o) up to a constant: ``[B, S], [B], [B, *obs_shape] -> [B]``."""
+
+
+class Task(abc.ABC):
+    """What the agent is asked to do in a world: initial belief, reward, termination, discount.
+
+    The task is known to the agent; one world model serves every task over the same world.
+    A task may also define ``heuristic_value(states) -> [B]``, an estimate of the value of a
+    state, which planners use at search leaves; tasks without one leave the attribute ``None``.
+    """
+
+    discount: float
+    max_steps: int
+    num_actions: int
+    heuristic_value = None
+
+    @abc.abstractmethod
+    def sample_initial_states(
+        self, n: int, generator: torch.Generator | None = None, device: torch.device | str | None = None
+    ) -> torch.Tensor:
+        """n states from the initial belief b_0: ``-> [n, S]`` (on ``device``, else the generator's)."""
+
+    @abc.abstractmethod
+    def reward(self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
+        """R(s, a, s'): ``[B, S], [B], [B, S] -> [B]`` float."""
+
+    @abc.abstractmethod
+    def is_terminal(self, next_states: torch.Tensor) -> torch.Tensor:
+        """Whether the episode ends on entering s': ``[B, S] -> [B]`` bool."""
+
+    def is_success(self, next_states: torch.Tensor) -> torch.Tensor:
+        """Whether s' completes the task: ``[B, S] -> [B]`` bool. Default: termination is success."""
+        return self.is_terminal(next_states)
+
+
+def default_device(generator: torch.Generator | None, device: torch.device | str | None) -> torch.device:
+    """The device to create new tensors on: ``device`` if given, else the generator's, else CPU."""
+    if device is not None:
+        return torch.device(device)
+    if generator is not None:
+        return generator.device
+    return torch.device("cpu")

@@ -4,7 +4,10 @@
 1. predict: s'_i ~ T(s_i, a) with the world model's transition sampler (f_T when learned);
 2. reweight: log w_i <- log w_i + log Z(s'_i, a, o) / lambda (the learned l when learned);
 3. resample (low-variance / systematic) when the effective sample size falls below
-   ``resample_threshold * N``.
+   ``resample_threshold * N``, then optionally roughen (Gordon et al. 1993): add Gaussian
+   jitter of std ``roughening * E_j * N^(-1/S)`` to dimension j, E_j the particles' range in
+   that dimension. Roughening keeps duplicate particles of deterministic models apart, which
+   guards against impoverishment (all particles copies of a few, possibly wrong, ones).
 
 Recovery: if after reweighting no particle has a finite weight (every log-likelihood is -inf or
 NaN: the observation is impossible under every particle), the filter keeps the predicted
@@ -29,6 +32,7 @@ class FilterConfig:
 
     lam: float = 1.0  # lambda: temperature dividing log-likelihoods (larger -> flatter weights)
     resample_threshold: float = 0.5  # resample when ESS < threshold * N
+    roughening: float = 0.2  # K of the post-resampling jitter K * range * N^(-1/S); 0 disables
 
 
 class ParticleBelief:
@@ -130,7 +134,7 @@ class ParticleBelief:
         predicted = world_model.sample_next_states(self.particles, actions, generator=generator)
         observations = observation.to(self.particles.device).expand(n, *obs_shape)
         log_lik = world_model.log_likelihood(predicted, actions, observations).to(self.log_weights.dtype)
-        log_lik = torch.nan_to_num(log_lik, nan=-float("inf"), posinf=torch.finfo(log_lik.dtype).max)
+        log_lik = torch.nan_to_num(log_lik, nan=-math.inf, posinf=torch.finfo(log_lik.dtype).max, neginf=-math.inf)
         log_weights = self.log_weights + log_lik / config.lam
         total = torch.logsumexp(log_weights, dim=0)
         recovered = not bool(torch.isfinite(total))
@@ -139,6 +143,11 @@ class ParticleBelief:
         resampled = ess < config.resample_threshold * n
         if resampled:
             predicted = predicted[systematic_resample(log_weights, n, generator)]
+            if config.roughening > 0:
+                spread = predicted.amax(dim=0) - predicted.amin(dim=0)
+                scale = config.roughening * spread * n ** (-1.0 / predicted.shape[1])
+                noise = torch.randn(predicted.shape, generator=generator, dtype=predicted.dtype, device=predicted.device)
+                predicted = predicted + scale * noise
             log_weights = torch.full_like(log_weights, -math.log(n))
         info = {"ess": ess, "resampled": resampled, "recovered": recovered, "max_log_likelihood": float(log_lik.max())}
         return ParticleBelief(predicted, log_weights, info)

@@ -12,7 +12,7 @@ def add_evaluation_options(parser, episodes: int, planning_time: float, planner:
     parser.add_argument("--episodes", type=int, default=episodes, help="number of test runs")
     parser.add_argument("--planning-time", type=float, default=planning_time, help="planning seconds per step")
     parser.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
-    parser.add_argument("--particles", type=int, default=2000, help="particles of the agent's belief")
+    parser.add_argument("--particles", type=int, default=5000, help="particles of the agent's belief")
     parser.add_argument("--lam", type=float, default=1.0, help="lambda: temperature of the filter's weights")
     parser.add_argument("--device", default="cpu", help="torch device of the belief and the planner")
 

@@ -194,13 +194,19 @@ class FloorPositioningTask(Task):
     def heuristic_value(self, states: torch.Tensor) -> torch.Tensor:
         """An optimistic value of a known state, walls ignored: ``[B, 2] -> [B]``.
 
-        n = the fewest 8-compass moves that can reach the square of half-width 0.1 around the
-        true goal (which contains the goal's disc), at least 1; value = n - 1 step rewards, then
-        the goal reward, discounted. Terminal states are worth 0.
+        n = the fewest 8-compass moves after which the goal's disc can be reached: the least n
+        whose square of half-width h = 0.05 n around the state touches the disc (at least 1).
+        Value = n - 1 step rewards, then the goal reward, discounted; terminal states are worth 0.
         """
         centres = goal_centres(on_lower_floor(states), self.true_goals, states)
-        chebyshev = (states - centres).abs().amax(dim=1)
-        n = torch.ceil((chebyshev - math.sqrt(GOAL_RADIUS_SQ)) / STEP - 1e-6).clamp(min=1)
+        offset = (states - centres).abs()
+        a, b = offset.amax(dim=1), offset.amin(dim=1)
+        r = math.sqrt(GOAL_RADIUS_SQ - GOAL_EPS)
+        # h >= b: the square's nearest point differs from the centre in one axis only: h = a - r;
+        # h < b: it is the square's corner: (a - h)^2 + (b - h)^2 = r^2.
+        corner = ((a + b) - torch.sqrt((2 * r**2 - (a - b) ** 2).clamp(min=0))) / 2
+        h = torch.where(a - r >= b, a - r, corner)
+        n = torch.ceil(h / STEP - 1e-6).clamp(min=1)
         g = self.discount
         discounted_n_minus_1 = g ** (n - 1)
         value = self.step_reward * (1 - discounted_n_minus_1) / (1 - g) + discounted_n_minus_1 * self.goal_reward

@@ -34,7 +34,7 @@ class EvaluationConfig:
     episodes: int = 100  # number of test runs
     planning_time_s: float = 1.0  # planning budget per step
     seed: int = 0  # episode i uses seed + i (initial state, noise, filter, planner)
-    num_particles: int = 2000  # particles of the agent's belief
+    num_particles: int = 5000  # particles of the agent's belief
     lam: float = 1.0  # lambda of the SIR filter
     device: str = "cpu"  # where the belief and the planner run
 

@@ -1,0 +1,101 @@
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+import voila
+from voila.cli import main
+from voila.experiments.evaluate import EvaluationConfig, evaluate
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return voila.make("floor-positioning")
+
+
+def test_run_episode_with_a_known_floor_reaches_the_goal(problem):
+    """Greedy look-ahead suffices once the belief knows the floor: the loop must deliver it."""
+    start = torch.tensor([1.0, 0.3])
+    particles = start + 0.01 * torch.randn(500, 2, generator=torch.Generator().manual_seed(0))
+    belief = voila.ParticleBelief(particles)
+    planner = voila.GreedyPlanner(problem.task, problem.world_model)
+    result = voila.run_episode(problem, planner, problem.world_model, belief, planning_time_s=0.01,
+                               initial_state=start, seed=3, record_particles=True)
+    assert result.success
+    assert result.steps[-1].terminal and result.steps[-1].reward == 100.0
+    assert not any(s.terminal for s in result.steps[:-1])
+    # totals agree with the records
+    rewards = [s.reward for s in result.steps]
+    assert result.discounted_return == pytest.approx(sum(r * 0.99**t for t, r in enumerate(rewards)))
+    assert result.undiscounted_return == pytest.approx(sum(rewards))
+    assert 19 <= result.num_steps <= 21  # 19 moves is the shortest path from (1.0, 0.3)
+    # each record chains: next_state of t is the state of t + 1; the action moved the robot right
+    for a, b in zip(result.steps, result.steps[1:]):
+        assert a.next_state == b.state
+    assert all(s.action in (2, 5, 8) for s in result.steps)
+    assert len(result.steps[0].particles) == 500 and "ess" in result.steps[0].belief
+
+
+def test_run_episode_stops_at_the_step_limit(problem):
+    class Stay(voila.Planner):
+        def plan(self, belief, time_budget_s):
+            return 4, {"time_s": 0.0}
+
+    result = voila.run_episode(problem, Stay(), problem.world_model, problem.initial_belief(100), seed=0)
+    assert result.num_steps == 200 and not result.success
+    assert result.discounted_return == pytest.approx(-(1 - 0.99**200) / 0.01)
+
+
+def test_evaluate_writes_summary_and_resumes(tmp_path, problem):
+    path = tmp_path / "eval.json"
+    config = EvaluationConfig(planner="greedy", episodes=3, planning_time_s=0.01, num_particles=200)
+    calls = []
+    first = evaluate(problem, config, json_path=path, progress=False, on_episode=lambda i, e: calls.append(i))
+    assert calls == [0, 1, 2]
+    saved = json.loads(path.read_text())
+    for key in ["episodes", "success_rate", "discounted_return_mean", "discounted_return_se", "steps_mean",
+                "planning_time_per_step_mean"]:
+        assert key in saved
+    assert saved["episodes"] == 3 and len(saved["per_episode"]) == 3
+    # an interrupted run (one finished episode in the log) resumes with the missing ones only
+    log = path.with_name("eval.json.episodes.jsonl")
+    lines = log.read_text().splitlines()
+    log.write_text("\n".join(lines[:2]) + "\n")
+    path.unlink()
+    calls.clear()
+    resumed = evaluate(problem, config, json_path=path, progress=False, on_episode=lambda i, e: calls.append(i))
+    assert calls == [1, 2]
+    assert resumed["per_episode"][0] == first["per_episode"][0]
+    # the same seeds give the same episodes
+    assert [e["discounted_return"] for e in resumed["per_episode"]] == [e["discounted_return"] for e in first["per_episode"]]
+    # another configuration does not reuse the log
+    calls.clear()
+    evaluate(problem, EvaluationConfig(planner="greedy", episodes=1, planning_time_s=0.01, num_particles=200, seed=5),
+             json_path=path, progress=False, on_episode=lambda i, e: calls.append(i))
+    assert calls == [0]
+
+
+def test_cli_evaluate_prints_a_table_and_writes_json(tmp_path, capsys):
+    path = tmp_path / "out.json"
+    code = main(["evaluate", "floor-positioning", "--planner", "greedy", "--episodes", "2",
+                 "--planning-time", "0.01", "--particles", "200", "--json", str(path)])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "| success rate (%) |" in out and "avg total discounted reward" in out
+    assert json.loads(path.read_text())["episodes"] == 2
+
+
+def test_cli_errors_name_the_problem(capsys):
+    assert main(["evaluate", "no-such-problem", "--episodes", "1"]) == 2
+    assert "known problems: floor-positioning" in capsys.readouterr().err
+    assert main(["evaluate", "floor-positioning", "--planner", "nope", "--episodes", "1"]) == 2
+    assert "known planners:" in capsys.readouterr().err
+    assert main(["evaluate", "floor-positioning", "--model", "/no/such/dir", "--episodes", "1"]) == 2
+    assert "--model must be 'true'" in capsys.readouterr().err
+
+
+def test_console_script_lists_envs():
+    out = subprocess.run([sys.executable, "-m", "voila.cli", "envs"], capture_output=True, text=True, check=True).stdout
+    assert "floor-positioning\tvoila/FloorPositioning-v0" in out

@@ -1,0 +1,135 @@
+import math
+
+import pytest
+import torch
+
+import voila
+from voila import FilterConfig, ParticleBelief, systematic_resample
+
+UP = 7  # action (0, +0.05)
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return voila.make("floor-positioning")
+
+
+def _walk_up(problem, true_state, steps, seed, n=4000, lam=1.0):
+    """Walk the true robot up `steps` times, filtering with the true model; returns the belief."""
+    g = torch.Generator().manual_seed(seed)
+    belief = problem.initial_belief(n, generator=g)
+    state = torch.tensor([true_state], dtype=torch.float64)
+    for _ in range(steps):
+        a = torch.tensor([UP])
+        state = problem.world_model.sample_next_states(state, a)
+        obs = problem.world_model.sample_observations(state, a, generator=g)[0].float()
+        belief = belief.update(problem.world_model, UP, obs, FilterConfig(lam=lam), generator=g)
+    return belief, state
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("start", [(1.0, 0.25), (0.9, 0.3), (1.1, 0.75), (0.85, 0.7)])
+def test_filter_finds_the_floor_after_the_short_wall_band(problem, start, seed):
+    belief, state = _walk_up(problem, start, steps=5, seed=seed)
+    true_lower = bool(state[0, 1] <= 0.5)
+    assert 0.4 < state[0, 1] < 0.5 or 0.9 < state[0, 1] < 1.0  # the robot is in a short-wall band
+    lower = belief.particles[:, 1] <= 0.5
+    weight_on_true_floor = float(belief.weights[lower == true_lower].sum())
+    assert weight_on_true_floor >= 0.99
+    assert not belief.info["recovered"]
+    # and the particles sit near the true state
+    assert torch.linalg.norm(belief.mean() - state[0].float()) < 0.05
+
+
+def test_before_the_band_the_floor_stays_uncertain(problem):
+    belief, _ = _walk_up(problem, (1.0, 0.2), steps=1, seed=0)
+    p_lower = float(belief.weights[belief.particles[:, 1] <= 0.5].sum())
+    assert 0.3 < p_lower < 0.7  # readings in the middle of a floor look the same on both floors
+
+
+def test_impossible_observation_triggers_recovery_not_nan(problem):
+    belief = problem.initial_belief(1000, generator=torch.Generator().manual_seed(0))
+    impossible = torch.full((4,), float("inf"))
+    new = belief.update(problem.world_model, UP, impossible)
+    assert new.info["recovered"]
+    assert torch.isfinite(new.log_weights).all() and torch.isfinite(new.particles).all()
+    torch.testing.assert_close(new.weights.sum(), torch.tensor(1.0))
+    # the predicted particles are kept: every one moved up by 0.05
+    torch.testing.assert_close(new.particles[:, 1], belief.particles[:, 1] + 0.05)
+
+
+def test_nan_likelihoods_of_some_particles_count_as_zero_weight(problem):
+    class HalfNaN(type(problem.world_model)):
+        def log_likelihood(self, next_states, actions, observations):
+            ll = super().log_likelihood(next_states, actions, observations)
+            return torch.where(next_states[:, 1] > 0.5, float("nan"), ll)
+
+    belief = problem.initial_belief(1000, generator=torch.Generator().manual_seed(0))
+    obs = torch.tensor([1.0, 0.3, 1.0, 0.2])
+    new = belief.update(HalfNaN(), 4, obs, FilterConfig(resample_threshold=0.0))
+    assert not new.info["recovered"]
+    assert torch.isfinite(new.log_weights[new.particles[:, 1] <= 0.5]).all()
+    assert new.weights[new.particles[:, 1] > 0.5].sum() == 0
+
+
+def test_larger_lambda_flattens_weights(problem):
+    g = torch.Generator().manual_seed(0)
+    belief = problem.initial_belief(2000, generator=g)
+    obs = torch.tensor([0.2, 0.3, 1.8, 0.2])
+    sharp = belief.update(problem.world_model, 4, obs, FilterConfig(lam=1.0, resample_threshold=0.0))
+    flat = belief.update(problem.world_model, 4, obs, FilterConfig(lam=100.0, resample_threshold=0.0))
+    assert flat.info["ess"] > 5 * sharp.info["ess"]
+
+
+def test_resampling_happens_below_the_ess_threshold(problem):
+    belief = problem.initial_belief(1000, generator=torch.Generator().manual_seed(0))
+    obs = torch.tensor([0.2, 0.3, 1.8, 0.2])
+    new = belief.update(problem.world_model, 4, obs, FilterConfig(resample_threshold=0.5))
+    assert new.info["resampled"] and new.info["ess"] < 500
+    torch.testing.assert_close(new.weights, torch.full((1000,), 1e-3))
+
+
+@pytest.mark.parametrize("n", [7, 100, 1000])
+def test_systematic_resampling_counts_are_floor_or_ceil_of_n_w(n):
+    g = torch.Generator().manual_seed(n)
+    log_w = torch.randn(50, generator=g) * 2
+    w = torch.softmax(log_w, 0)
+    for _ in range(20):
+        counts = torch.bincount(systematic_resample(log_w, n, g), minlength=50).double()
+        expected = w.double() * n
+        assert ((counts >= torch.floor(expected) - 1e-9) & (counts <= torch.ceil(expected) + 1e-9)).all()
+        assert counts.sum() == n
+
+
+def test_belief_statistics_and_sampling():
+    particles = torch.tensor([[0.0, 0.0], [1.0, 2.0]])
+    b = ParticleBelief(particles, torch.log(torch.tensor([0.25, 0.75])))
+    torch.testing.assert_close(b.mean(), torch.tensor([0.75, 1.5]))
+    torch.testing.assert_close(b.std(), torch.tensor([math.sqrt(0.1875), 2 * math.sqrt(0.1875)]))
+    assert abs(b.effective_sample_size() - 1 / (0.25**2 + 0.75**2)) < 1e-5
+    draws = b.sample(10000, torch.Generator().manual_seed(0))
+    assert abs((draws[:, 0] == 1).float().mean() - 0.75) < 1e-3  # low-variance: exact to 1/n
+
+
+def test_belief_input_errors(problem):
+    with pytest.raises(ValueError, match=r"shape \[N, S\]"):
+        ParticleBelief(torch.zeros(5))
+    with pytest.raises(ValueError, match="NaN"):
+        ParticleBelief(torch.tensor([[0.0, float("nan")]]))
+    with pytest.raises(ValueError, match=r"log_weights must have shape \[2\]"):
+        ParticleBelief(torch.zeros(2, 2), torch.zeros(3))
+    with pytest.raises(ValueError, match="every log-weight is -inf"):
+        ParticleBelief(torch.zeros(2, 2), torch.full((2,), -float("inf")))
+    with pytest.raises(ValueError, match="at least one particle"):
+        problem.initial_belief(0)
+    belief = problem.initial_belief(10)
+    with pytest.raises(ValueError, match="action 9 is outside"):
+        belief.update(problem.world_model, 9, torch.zeros(4))
+    with pytest.raises(ValueError, match=r"observation must have shape \[1, 4\]"):
+        belief.update(problem.world_model, 0, torch.zeros(3))
+    with pytest.raises(ValueError, match="NaN"):
+        belief.update(problem.world_model, 0, torch.tensor([0.1, float("nan"), 0.1, 0.1]))
+    with pytest.raises(ValueError, match="lambda must be > 0"):
+        belief.update(problem.world_model, 0, torch.zeros(4), FilterConfig(lam=0.0))
+    with pytest.raises(ValueError, match=r"shape \[B, 2\]"):
+        ParticleBelief(torch.zeros(10, 3)).update(problem.world_model, 0, torch.zeros(4))

@@ -1,0 +1,54 @@
+"""Figures a person would rather look at than read: belief evolution over an episode."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from voila.agent import EpisodeResult
+from voila.envs.render import draw_world
+from voila.problems import Problem
+
+
+def plot_belief_evolution(
+    problem: Problem, result: EpisodeResult, path: str | Path, max_panels: int = 12, title: str = ""
+) -> Path:
+    """One panel per step (evenly thinned to ``max_panels``): particles (blue), the true state
+    (black star) and the path so far. Needs an episode run with ``record_particles=True``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if result.initial_particles is None or any(s.particles is None for s in result.steps):
+        raise ValueError("the episode has no recorded particles: run it with record_particles=True")
+    frames = [(0, result.initial_particles, result.steps[0].state if result.steps else None)]
+    frames += [(s.t + 1, s.particles, s.next_state) for s in result.steps]
+    if len(frames) > max_panels:
+        keep = np.unique(np.linspace(0, len(frames) - 1, max_panels).round().astype(int))
+        frames = [frames[i] for i in keep]
+    cols = min(4, len(frames))
+    rows = math.ceil(len(frames) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 1.9 * rows), squeeze=False)
+    trajectory = np.array([result.steps[0].state] + [s.next_state for s in result.steps]) if result.steps else None
+    for ax, (t, particles, state) in zip(axes.flat, frames):
+        draw_world(ax, problem)
+        p = np.asarray(particles)
+        ax.scatter(p[:, 0], p[:, 1], s=1, alpha=0.3, color="tab:blue", linewidths=0)
+        if trajectory is not None:
+            ax.plot(trajectory[: t + 1, 0], trajectory[: t + 1, 1], color="k", lw=0.8)
+            ax.plot(*trajectory[t, :2], marker="*", color="k", markersize=8)
+        ax.set_title(f"t = {t}", fontsize=9)
+    for ax in list(axes.flat)[len(frames):]:
+        ax.axis("off")
+    outcome = "success" if result.success else "failure"
+    fig.suptitle(title or f"{problem.name}: belief evolution ({outcome}, {result.num_steps} steps, "
+                 f"discounted return {result.discounted_return:.1f})", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

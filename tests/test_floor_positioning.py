@@ -69,6 +69,7 @@ def test_observation_means_equal_scalar_reference(problem):
     states = _test_states(seed=1)
     expected = torch.tensor([ref.observation_mean(float(x), float(y)) for x, y in states.tolist()], dtype=torch.float64)
     assert torch.equal(observation_means(states), expected)
+    assert torch.equal(problem.world_model.observation_means(states), expected)
 
 
 def test_observation_noise_is_gaussian_with_std_0_01(problem):

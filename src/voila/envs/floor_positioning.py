@@ -124,6 +124,11 @@ class FloorPositioningWorld(WorldModel):
         check_actions(actions, NUM_ACTIONS, states.shape[0])
         return next_states_of(states, actions)
 
+    def observation_means(self, next_states: torch.Tensor) -> torch.Tensor:
+        """The noise-free readings [left, down, right, up] of s': ``[B, 2] -> [B, 4]``."""
+        check_states(next_states, 2, "next_states")
+        return observation_means(next_states)
+
     def sample_observations(
         self, next_states: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:

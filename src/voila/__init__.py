@@ -7,7 +7,7 @@ The public API: problems (``make``, ``problems``), the interfaces (``WorldModel`
 from voila.agent import EpisodeResult, StepRecord, run_episode
 from voila.belief import FilterConfig, ParticleBelief, systematic_resample
 from voila.envs.gym_env import register_envs
-from voila.planning import GreedyConfig, GreedyPlanner, Planner, make_planner
+from voila.planning import VOPP, GreedyConfig, GreedyPlanner, Planner, VOPPConfig, make_planner
 from voila.pomdp import Task, WorldModel, unchecked
 from voila.problems import Problem, make, problems
 
@@ -23,6 +23,8 @@ __all__ = [
     "Problem",
     "StepRecord",
     "Task",
+    "VOPP",
+    "VOPPConfig",
     "WorldModel",
     "make",
     "make_planner",

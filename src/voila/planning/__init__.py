@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 from voila.planning.base import Planner
 from voila.planning.greedy import GreedyConfig, GreedyPlanner
+from voila.planning.vopp import VOPP, VOPPConfig
 from voila.pomdp import Task, WorldModel
 
 PlannerFactory = Callable[[Task, WorldModel, int], Planner]
@@ -13,6 +14,7 @@ PlannerFactory = Callable[[Task, WorldModel, int], Planner]
 # name -> factory(task, world_model, seed)
 PLANNERS: dict[str, PlannerFactory] = {
     "greedy": lambda task, wm, seed: GreedyPlanner(task, wm, GreedyConfig(seed=seed)),
+    "vopp": lambda task, wm, seed: VOPP(task, wm, VOPPConfig(seed=seed)),
 }
 
 
@@ -23,4 +25,4 @@ def make_planner(name: str, task: Task, world_model: WorldModel, seed: int = 0) 
     return PLANNERS[name](task, world_model, seed)
 
 
-__all__ = ["PLANNERS", "GreedyConfig", "GreedyPlanner", "Planner", "make_planner"]
+__all__ = ["PLANNERS", "VOPP", "GreedyConfig", "GreedyPlanner", "Planner", "VOPPConfig", "make_planner"]

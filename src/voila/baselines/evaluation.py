@@ -1,0 +1,119 @@
+"""Evaluating a trained recurrent SAC agent beside the planners.
+
+A planner acts on a belief; this agent acts on its observation/action/reward history, so it
+does not go through :func:`voila.agent.run_episode` (which hands a planner a
+``ParticleBelief``). :func:`run_agent_episode` is that loop's simulator side, draw for draw:
+the true initial state, every transition and every observation noise come from the same
+``torch.Generator(seed)`` in the same order, so episode ``seed + i`` of ``voila evaluate`` starts
+from the same state and sees the same noise whichever of a planner or this agent acts. (The
+agent also needs o_0, the reading of the initial state that the Gymnasium ``reset`` returns; it
+is drawn from a separate generator, ``seed + 3``, so that the shared stream stays aligned.)
+The totals are an :class:`~voila.agent.EpisodeResult`, with planning time = policy inference time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+from voila.agent import EpisodeResult, StepRecord
+from voila.baselines.checkpoint import load_checkpoint
+from voila.baselines.rsac import LSTMState, RecurrentActor, RSACConfig, act
+from voila.problems import Problem
+
+
+class RSACPolicy:
+    """A trained actor with its history: ``reset()``, then ``act(o_t) -> a_t`` each step, greedy."""
+
+    def __init__(self, actor: RecurrentActor, config: RSACConfig, env: dict, transitions: int):
+        self.actor, self.config, self.env, self.transitions = actor.eval(), config, env, transitions
+        self._state: LSTMState | None = None
+        self._prev_action, self._prev_reward = -1, 0.0
+
+    @classmethod
+    def load(cls, run_dir: str | Path) -> RSACPolicy:
+        """The actor of the newest checkpoint in ``run_dir`` (see :mod:`voila.baselines.checkpoint`)."""
+        tensors, header = load_checkpoint(run_dir, prefixes=("actor.",))
+        config = RSACConfig.from_json(header["config"])
+        env = header["env"]
+        actor = RecurrentActor(env["obs_dim"], env["num_actions"], config)
+        try:
+            actor.load_state_dict({k[len("actor.") :]: v for k, v in tensors.items()})
+        except RuntimeError as error:
+            raise ValueError(f"the actor weights in {run_dir} do not fit its config: {error}") from error
+        return cls(actor, config, env, header["transitions"])
+
+    def reset(self) -> None:
+        self._state, self._prev_action, self._prev_reward = None, -1, 0.0
+
+    def act(self, observation: torch.Tensor) -> int:
+        """a_t for o_t ``[O]``, given the history since :meth:`reset`; call :meth:`observe_reward` after."""
+        action, self._state = act(self.actor, observation, self._prev_action, self._prev_reward, self._state, True)
+        self._prev_action = action
+        return action
+
+    def observe_reward(self, reward: float) -> None:
+        self._prev_reward = float(reward)
+
+
+def run_agent_episode(problem: Problem, policy: RSACPolicy, seed: int = 0, max_steps: int | None = None) -> EpisodeResult:
+    """One episode of ``problem``'s simulator (true model, float64) with ``policy`` acting on its
+    observations; the simulator's draws match :func:`voila.agent.run_episode` for the same seed."""
+    task, simulator = problem.task, problem.world_model
+    sim_generator = torch.Generator().manual_seed(seed)
+    state = task.sample_initial_states(1, generator=sim_generator).double()
+    first = torch.Generator().manual_seed(seed + 3)
+    observation = simulator.sample_observations(state, torch.tensor([problem.null_action]), generator=first)
+    policy.reset()
+    result = EpisodeResult()
+    discount = 1.0
+    for t in range(task.max_steps if max_steps is None else max_steps):
+        start = time.perf_counter()
+        action = policy.act(observation[0])
+        inference_s = time.perf_counter() - start
+        actions = torch.tensor([action])
+        next_state = simulator.sample_next_states(state, actions, generator=sim_generator)
+        reward = float(task.reward(state, actions, next_state)[0])
+        terminal = bool(task.is_terminal(next_state)[0])
+        observation = simulator.sample_observations(next_state, actions, generator=sim_generator)
+        policy.observe_reward(reward)
+        result.steps.append(
+            StepRecord(
+                t=t,
+                state=state[0].tolist(),
+                action=action,
+                next_state=next_state[0].tolist(),
+                observation=observation[0].tolist(),
+                reward=reward,
+                terminal=terminal,
+                planner_info={"time_s": inference_s},
+                belief={},
+            )
+        )
+        result.discounted_return += discount * reward
+        result.undiscounted_return += reward
+        discount *= task.discount
+        state = next_state
+        if terminal:
+            result.success = bool(task.is_success(next_state)[0])
+            break
+    return result
+
+
+# Agents that act on observations rather than beliefs: name -> loader(model_dir) of a policy.
+AGENTS: dict[str, Callable[[str], RSACPolicy]] = {"rsac": RSACPolicy.load}
+
+
+def episode_runner(problem: Problem, planner: str, model: str) -> Callable[[int], EpisodeResult] | None:
+    """For an observation-based agent (a name in :data:`AGENTS`), ``seed -> EpisodeResult`` with
+    the agent loaded from ``model`` (its run directory); None for a belief planner."""
+    if planner not in AGENTS:
+        return None
+    policy = AGENTS[planner](model)
+    trained_on = policy.env.get("name")
+    if trained_on != problem.name:
+        raise ValueError(f"the {planner} agent in {model} was trained on {trained_on!r}, not {problem.name!r}")
+    return lambda seed: run_agent_episode(problem, policy, seed)

@@ -1,0 +1,341 @@
+"""Training recurrent SAC on a Gymnasium environment, with checkpoints, resume and a learning curve.
+
+One iteration: collect one episode with the stochastic policy (the first
+``initial_random_episodes`` uniformly at random), store it, then run
+``updates_per_transition`` x (its length) gradient steps on batches of whole episodes (the
+pomdp-baselines loop). Every ``eval_every`` transitions: ``eval_episodes`` greedy episodes on a
+fixed set of evaluation seeds give a point of the learning curve (``curve.csv``,
+``curve.png``), and a checkpoint is written. Training episode j resets with a seed derived from
+(seed, j), so a resumed run continues the same stream of episodes.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import signal
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from voila.baselines.buffer import EpisodeBuffer
+from voila.baselines.checkpoint import (
+    atomic_write_text,
+    flatten_optimizer,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+    unflatten_optimizer,
+)
+from voila.baselines.rsac import RSACAgent, RSACConfig, act
+from voila.experiments.evaluate import summarize
+
+EVAL_SEED_WORD = 7_919  # evaluation seeds are derived from this, never from the training seed
+
+CURVE_COLUMNS = [
+    "transitions",
+    "episodes",
+    "updates",
+    "wall_s",
+    "success_rate",
+    "discounted_return_mean",
+    "discounted_return_se",
+    "steps_mean",
+    "alpha",
+    "entropy",
+    "critic_loss",
+]
+
+
+def derived_seed(*words: int) -> int:
+    """A 32-bit seed determined by ``words`` (numpy's SeedSequence)."""
+    return int(np.random.SeedSequence([int(w) for w in words]).generate_state(1)[0])
+
+
+def eval_seed(i: int) -> int:
+    """The reset seed of evaluation episode i (the same for every run and every curve point)."""
+    return derived_seed(EVAL_SEED_WORD, i)
+
+
+def run_env_episode(
+    env: gym.Env,
+    actor,
+    seed: int,
+    gamma: float,
+    max_steps: int,
+    deterministic: bool = True,
+    generator: torch.Generator | None = None,
+) -> dict:
+    """One episode of ``actor`` in ``env`` from ``reset(seed=seed)``; per-episode totals as in
+    :meth:`voila.agent.EpisodeResult.totals` (``success`` from the last step's ``info``)."""
+    obs, _ = env.reset(seed=seed)
+    state, prev_action, prev_reward = None, -1, 0.0
+    discounted = undiscounted = inference = 0.0
+    success, steps = False, 0
+    for t in range(max_steps):
+        start = time.perf_counter()
+        action, state = act(actor, torch.as_tensor(obs), prev_action, prev_reward, state, deterministic, generator)
+        inference += time.perf_counter() - start
+        obs, reward, terminated, truncated, info = env.step(action)
+        discounted += gamma**t * float(reward)
+        undiscounted += float(reward)
+        steps = t + 1
+        prev_action, prev_reward = action, float(reward)
+        if terminated or truncated:
+            success = bool(info.get("success", False))
+            break
+    return {
+        "success": success,
+        "discounted_return": discounted,
+        "undiscounted_return": undiscounted,
+        "steps": steps,
+        "planning_time_per_step": inference / max(steps, 1),
+    }
+
+
+@contextmanager
+def _stop_on_signals():
+    """Turn SIGINT / SIGTERM into a flag checked between episodes (then a checkpoint is written)."""
+    flag = {"stop": False}
+
+    def handler(signum, frame):
+        flag["stop"] = True
+
+    previous = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, handler)
+    except ValueError:  # not the main thread: no signal handling
+        pass
+    try:
+        yield flag
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+class RSACTrainer:
+    """Recurrent SAC on ``make_env()``'s environment (Discrete actions, flat Box observations).
+
+    ``run_dir`` receives checkpoints and the learning curve; if it already holds a checkpoint,
+    the run resumes from it (its config and environment must be the ones given).
+    """
+
+    def __init__(
+        self,
+        make_env: Callable[[], gym.Env],
+        config: RSACConfig,
+        run_dir: str | Path,
+        env_name: str,
+        max_steps: int,
+        progress: bool = True,
+    ):
+        self.config, self.run_dir, self.env_name, self.max_steps = config, Path(run_dir), env_name, max_steps
+        self.progress = progress
+        self.env, self.eval_env = make_env(), make_env()
+        if not isinstance(self.env.action_space, gym.spaces.Discrete):
+            raise ValueError(f"recurrent SAC here needs Discrete actions, got {self.env.action_space}")
+        self.obs_dim = int(np.prod(self.env.observation_space.shape))
+        self.num_actions = int(self.env.action_space.n)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            self.agent = RSACAgent(self.obs_dim, self.num_actions, config)
+        self.buffer = EpisodeBuffer(config.buffer_episodes, max_steps, self.obs_dim)
+        self.generator = torch.Generator().manual_seed(derived_seed(config.seed, 1))
+        self.transitions = self.episodes = self.updates = 0
+        self.updates_due = 0.0
+        self.wall_s = 0.0
+        self.curve: list[dict] = []
+        self.last_stats: dict = {}
+        if latest_checkpoint(self.run_dir) is not None:
+            self._resume()
+
+    # ---------------------------------------------------------------- checkpoints
+    def _env_header(self) -> dict:
+        return {"name": self.env_name, "obs_dim": self.obs_dim, "num_actions": self.num_actions, "max_steps": self.max_steps}
+
+    def save(self) -> Path:
+        """Write a checkpoint of everything a resume needs (networks, optimisers, buffer, RNG)."""
+        agent = self.agent
+        tensors = {f"actor.{k}": v for k, v in agent.actor.state_dict().items()}
+        tensors |= {f"critic.{k}": v for k, v in agent.critic.state_dict().items()}
+        tensors |= {f"critic_target.{k}": v for k, v in agent.critic_target.state_dict().items()}
+        tensors["log_alpha"] = agent.log_alpha.detach().clone()
+        groups = {}
+        for name, optimizer in agent.optimizers().items():
+            flat, groups[name] = flatten_optimizer(optimizer, f"optim.{name}")
+            tensors |= flat
+        tensors |= {f"buffer.{k}": v for k, v in self.buffer.state_tensors().items()}
+        tensors["rng.torch"] = self.generator.get_state()
+        header = {
+            "transitions": self.transitions,
+            "episodes": self.episodes,
+            "updates": self.updates,
+            "updates_due": self.updates_due,
+            "wall_s": self.wall_s,
+            "config": self.config.to_json(),
+            "env": self._env_header(),
+            "optimizer_param_groups": groups,
+            "buffer": {"size": self.buffer.size, "next": self.buffer.next},
+            "curve": self.curve,
+            "last_stats": self.last_stats,
+        }
+        return save_checkpoint(self.run_dir, tensors, header)
+
+    def _resume(self) -> None:
+        tensors, header = load_checkpoint(self.run_dir)
+        stored = RSACConfig.from_json(header["config"])
+        if stored != self.config:
+            diff = {k: (v, getattr(self.config, k)) for k, v in stored.to_json().items() if getattr(stored, k) != getattr(self.config, k)}
+            raise ValueError(f"{self.run_dir} holds a run with another config (stored, given): {diff}; use a new --out")
+        if header["env"] != self._env_header():
+            raise ValueError(f"{self.run_dir} holds a run on {header['env']}, not {self._env_header()}; use a new --out")
+        agent = self.agent
+        for name, module in (("actor", agent.actor), ("critic", agent.critic), ("critic_target", agent.critic_target)):
+            module.load_state_dict({k[len(name) + 1 :]: v for k, v in tensors.items() if k.startswith(name + ".")})
+        with torch.no_grad():
+            agent.log_alpha.copy_(tensors["log_alpha"])
+        for name, optimizer in agent.optimizers().items():
+            unflatten_optimizer(optimizer, f"optim.{name}", tensors, header["optimizer_param_groups"][name])
+        self.buffer.load_state(
+            {k[len("buffer.") :]: v for k, v in tensors.items() if k.startswith("buffer.")},
+            header["buffer"]["size"],
+            header["buffer"]["next"],
+        )
+        self.generator.set_state(tensors["rng.torch"])
+        self.transitions, self.episodes, self.updates = header["transitions"], header["episodes"], header["updates"]
+        self.updates_due, self.wall_s = header["updates_due"], header["wall_s"]
+        self.curve, self.last_stats = header["curve"], header.get("last_stats", {})
+
+    # ---------------------------------------------------------------- collection, evaluation
+    def _collect_episode(self, uniform: bool) -> int:
+        obs, _ = self.env.reset(seed=derived_seed(self.config.seed, 2, self.episodes))
+        observations, actions, rewards, terminated = [np.asarray(obs, dtype=np.float32).reshape(-1)], [], [], []
+        state, prev_action, prev_reward = None, -1, 0.0
+        for _ in range(self.max_steps):
+            if uniform:
+                action = int(torch.randint(self.num_actions, (1,), generator=self.generator))
+            else:
+                action, state = act(
+                    self.agent.actor, torch.from_numpy(observations[-1]), prev_action, prev_reward, state, False, self.generator
+                )
+            obs, reward, term, trunc, _ = self.env.step(action)
+            observations.append(np.asarray(obs, dtype=np.float32).reshape(-1))
+            actions.append(action)
+            rewards.append(float(reward))
+            terminated.append(float(term))
+            prev_action, prev_reward = action, float(reward)
+            if term or trunc:
+                break
+        self.buffer.add(
+            torch.from_numpy(np.stack(observations)),
+            torch.tensor(actions),
+            torch.tensor(rewards, dtype=torch.float32),
+            torch.tensor(terminated, dtype=torch.float32),
+        )
+        self.episodes += 1
+        self.transitions += len(actions)
+        return len(actions)
+
+    def evaluate(self) -> dict:
+        """Greedy episodes on the fixed evaluation seeds: :func:`~voila.experiments.evaluate.summarize`."""
+        episodes = [
+            run_env_episode(self.eval_env, self.agent.actor, eval_seed(i), self.config.gamma, self.max_steps)
+            for i in range(self.config.eval_episodes)
+        ]
+        return summarize(episodes)
+
+    def _record_point(self) -> dict:
+        summary = self.evaluate()
+        row = {
+            "transitions": self.transitions,
+            "episodes": self.episodes,
+            "updates": self.updates,
+            "wall_s": round(self.wall_s, 2),
+            **{k: summary[k] for k in ("success_rate", "discounted_return_mean", "discounted_return_se", "steps_mean")},
+            "alpha": self.last_stats.get("alpha", self.agent.log_alpha.exp().item()),
+            "entropy": self.last_stats.get("entropy", float("nan")),
+            "critic_loss": self.last_stats.get("critic_loss", float("nan")),
+        }
+        self.curve.append(row)
+        write_curve(self.curve, self.run_dir, title=f"recurrent SAC on {self.env_name} (seed {self.config.seed})")
+        return row
+
+    # ---------------------------------------------------------------- the loop
+    def train(self, total_transitions: int) -> list[dict]:
+        """Train until ``total_transitions`` environment transitions have been consumed (or a
+        SIGINT / SIGTERM, after which a checkpoint is written). Returns the learning curve."""
+        cfg = self.config
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        if not self.curve:
+            self._record_point()  # the untrained policy: the curve's first point
+            self.save()
+        next_eval = (self.transitions // cfg.eval_every + 1) * cfg.eval_every
+        bar = tqdm(total=total_transitions, initial=min(self.transitions, total_transitions), unit="tr", disable=not self.progress, desc="rsac")
+        start_transitions, start = self.transitions, time.perf_counter()
+        with _stop_on_signals() as flag:
+            while self.transitions < total_transitions and not flag["stop"]:
+                tick = time.perf_counter()
+                length = self._collect_episode(uniform=self.episodes < cfg.initial_random_episodes)
+                self.updates_due += cfg.updates_per_transition * length
+                if self.episodes >= cfg.initial_random_episodes:
+                    for _ in range(int(self.updates_due)):
+                        self.last_stats = self.agent.update(self.buffer.sample(cfg.batch_episodes, self.generator))
+                        self.updates += 1
+                    self.updates_due -= int(self.updates_due)
+                self.wall_s += time.perf_counter() - tick
+                bar.update(min(self.transitions, total_transitions) - bar.n)
+                rate = (self.transitions - start_transitions) / max(time.perf_counter() - start, 1e-9)
+                bar.set_postfix(ok=f"{self.curve[-1]['success_rate']:.2f}", ret=f"{self.curve[-1]['discounted_return_mean']:.1f}", tps=f"{rate:.0f}")
+                if self.transitions >= next_eval:
+                    self._record_point()
+                    self.save()
+                    next_eval = (self.transitions // cfg.eval_every + 1) * cfg.eval_every
+        bar.close()
+        if self.curve[-1]["transitions"] != self.transitions:
+            if not flag["stop"]:
+                self._record_point()
+            self.save()
+        return self.curve
+
+
+def write_curve(curve: list[dict], run_dir: str | Path, title: str = "") -> tuple[Path, Path]:
+    """``curve.csv`` and ``curve.png`` (success rate and average total discounted reward vs transitions)."""
+    run_dir = Path(run_dir)
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=CURVE_COLUMNS, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(curve)
+    csv_path, png_path = run_dir / "curve.csv", run_dir / "curve.png"
+    atomic_write_text(csv_path, buffer.getvalue())
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = [row["transitions"] for row in curve]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax1.plot(x, [100 * row["success_rate"] for row in curve], marker=".")
+    ax1.set(xlabel="environment transitions", ylabel="success rate (%)", ylim=(-5, 105))
+    mean = np.array([row["discounted_return_mean"] for row in curve])
+    se = np.array([row["discounted_return_se"] for row in curve])
+    ax2.plot(x, mean, marker=".")
+    ax2.fill_between(x, mean - se, mean + se, alpha=0.3)
+    ax2.set(xlabel="environment transitions", ylabel="avg total discounted reward")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    tmp = png_path.with_name("curve.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(png_path)
+    return csv_path, png_path

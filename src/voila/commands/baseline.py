@@ -1,0 +1,71 @@
+"""``voila baseline rsac PROBLEM``: train recurrent SAC on a problem's Gymnasium environment."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from voila.problems import make
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("baseline", help="train a model-free baseline (recurrent SAC)")
+    kinds = parser.add_subparsers(dest="baseline", required=True, metavar="BASELINE")
+    rsac = kinds.add_parser(
+        "rsac",
+        help="recurrent discrete-action SAC (Ni et al. 2022); resumes from --out if it holds a run",
+        description="Train recurrent SAC on PROBLEM's Gymnasium environment (observations only). Checkpoints, "
+        "curve.csv and curve.png go to --out; running the same command again resumes, and a larger "
+        "--transitions extends a finished run.",
+    )
+    rsac.add_argument("problem", help="problem name (see `voila envs`)")
+    rsac.add_argument("--transitions", type=int, required=True, help="environment transitions to train on in total")
+    rsac.add_argument("--seed", type=int, default=0, help="seed of the networks, the exploration and the episodes")
+    rsac.add_argument("--out", required=True, help="run directory (checkpoints, curve.csv, curve.png)")
+    rsac.add_argument("--eval-every", type=int, default=None, help="transitions between curve points (default 5000)")
+    rsac.add_argument("--eval-episodes", type=int, default=None, help="greedy episodes per curve point (default 50)")
+    rsac.add_argument(
+        "--updates-per-transition", type=float, default=None, help="gradient steps per transition (default 1.0)"
+    )
+    rsac.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    rsac.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rsac.set_defaults(func=run_rsac)
+
+
+def run_rsac(args) -> None:
+    import gymnasium as gym
+    import torch
+
+    import voila  # noqa: F401  (registers the Gymnasium ids)
+    from voila.baselines import RSACConfig, RSACTrainer
+
+    if args.transitions < 1:
+        raise ValueError(f"--transitions must be >= 1, got {args.transitions}")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    problem = make(args.problem)
+    config = RSACConfig(seed=args.seed, gamma=problem.task.discount)
+    overrides = {
+        "eval_every": args.eval_every,
+        "eval_episodes": args.eval_episodes,
+        "updates_per_transition": args.updates_per_transition,
+    }
+    config = replace(config, **{k: v for k, v in overrides.items() if v is not None})
+    trainer = RSACTrainer(
+        lambda: gym.make(problem.env_id),
+        config,
+        args.out,
+        env_name=problem.name,
+        max_steps=problem.task.max_steps,
+        progress=not args.no_progress,
+    )
+    if trainer.transitions:
+        print(f"resuming {args.out} at {trainer.transitions} transitions")
+    curve = trainer.train(args.transitions)
+    last = curve[-1]
+    print(
+        f"{last['transitions']} transitions, {last['updates']} updates, {last['wall_s']:.0f} s: "
+        f"success {100 * last['success_rate']:.0f}%, "
+        f"avg total discounted reward {last['discounted_return_mean']:.1f} +- {last['discounted_return_se']:.1f} "
+        f"({config.eval_episodes} greedy evaluation episodes)"
+    )
+    print(f"learning curve: {args.out}/curve.csv, {args.out}/curve.png")

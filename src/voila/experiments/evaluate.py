@@ -98,7 +98,11 @@ def evaluate(
     """Run ``config.episodes`` episodes; returns ``{**summary, "config": ..., "per_episode": [...]}``."""
     if config.episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {config.episodes}")
-    world_model = world_model or resolve_world_model(problem, config.model, config.device)
+    from voila.baselines import episode_runner  # agents acting on observations, e.g. "rsac"
+
+    run_agent = episode_runner(problem, config.planner, config.model)  # None for a belief planner
+    if run_agent is None:
+        world_model = world_model or resolve_world_model(problem, config.model, config.device)
     header = {"problem": problem.name, **asdict(config)}
     done: list[dict] = []
     log_path = Path(str(json_path) + ".episodes.jsonl") if json_path else None
@@ -113,18 +117,21 @@ def evaluate(
     bar = tqdm(total=config.episodes, initial=len(done), desc=f"{config.planner} on {problem.name}", disable=not progress)
     for i in range(len(done), config.episodes):
         seed = config.seed + i
-        planner = make_planner(config.planner, problem.task, world_model, seed=seed)
-        generator = torch.Generator(config.device).manual_seed(seed + 2)
-        belief = problem.initial_belief(config.num_particles, generator=generator, device=config.device)
-        result = run_episode(
-            problem,
-            planner,
-            world_model,
-            belief,
-            planning_time_s=config.planning_time_s,
-            filter_config=FilterConfig(lam=config.lam),
-            seed=seed,
-        )
+        if run_agent is not None:
+            result = run_agent(seed)
+        else:
+            planner = make_planner(config.planner, problem.task, world_model, seed=seed)
+            generator = torch.Generator(config.device).manual_seed(seed + 2)
+            belief = problem.initial_belief(config.num_particles, generator=generator, device=config.device)
+            result = run_episode(
+                problem,
+                planner,
+                world_model,
+                belief,
+                planning_time_s=config.planning_time_s,
+                filter_config=FilterConfig(lam=config.lam),
+                seed=seed,
+            )
         episode = {"index": i, "seed": seed, **result.totals()}
         done.append(episode)
         if log_path is not None:

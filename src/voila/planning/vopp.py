@@ -20,8 +20,10 @@ built on Partially Observable Reference Policy Programming (PORPP). Symbols:
   is replaced by a draw among K candidates (the branch's reference state, i.e. the state that
   produced its observation, the simulation's own successor, and K - 2 successors of the same
   action node's group), weighted by exp(l(s', a, o_branch) / lambda), l the world model's
-  ``log_likelihood``. Keeping the reference state as a candidate (a conditional-SMC move) makes
-  the draw consistent with the branch even where its observation is very informative.
+  ``log_likelihood``, times the share of the group a group candidate stands for (m / (K - 1)
+  in a group of m). This approximates resampling over the reference state and the whole group:
+  the reference state keeps the draw consistent with the branch where its observation is very
+  informative, and weighs little where the group offers many consistent successors.
 
 Each iteration draws ``num_parallel_sims`` root states from the particle belief and descends
 level by level for all of them at once; simulations are grouped by their action node with one
@@ -132,7 +134,7 @@ class VOPP(Planner):
         device = torch.device(cfg.device) if cfg.device is not None else belief.particles.device
         if belief.particles.device != device:
             belief = belief.to(device)
-        tree = self._prepare(device, belief.particles.dtype)
+        tree = self._prepare(device)
         deadline = start + time_budget_s
         sims_per_iteration = cfg.num_parallel_sims
         iterations = simulations = 0
@@ -154,16 +156,16 @@ class VOPP(Planner):
                     break
                 if cfg.max_simulations is not None and simulations >= cfg.max_simulations:
                     break
-            action_nodes = tree.belief["action_node"][ROOT]
-            expanded = action_nodes >= 0
-            root_psi = torch.where(expanded, tree.belief["psi"][ROOT], torch.nan)
+            expanded = tree["action_visits"][ROOT] > 0
+            root_psi = torch.where(expanded, tree["psi"][ROOT], torch.nan)
             action = int(torch.where(expanded, root_psi, -torch.inf).argmax())
+            num_action_nodes = int((tree["action_visits"][ROOT : tree.num_nodes] > 0).sum())
         info = {
             "simulations": simulations,
             "sim_steps": int(sim_steps),
             "max_depth": deepest,
-            "tree_nodes": tree.num_belief - 1,
-            "action_nodes": tree.num_action - 1,
+            "tree_nodes": tree.num_nodes - 1,
+            "action_nodes": num_action_nodes,
             "iterations": iterations,
             "time_s": time.perf_counter() - start,
             "root_psi": root_psi.tolist(),
@@ -186,7 +188,7 @@ class VOPP(Planner):
         if not (isinstance(time_budget_s, (int, float)) and math.isfinite(time_budget_s) and time_budget_s > 0):
             raise ValueError(f"time_budget_s must be a finite number > 0, got {time_budget_s!r}")
 
-    def _prepare(self, device: torch.device, particle_dtype: torch.dtype) -> BeliefTree:
+    def _prepare(self, device: torch.device) -> BeliefTree:
         """The tree (created once per device, reset otherwise) and the random generator."""
         wm = self.world_model
         if self.tree is None or self.tree.device != device:
@@ -219,16 +221,15 @@ class VOPP(Planner):
         (a 0-d tensor) and the number of levels in which some simulation was active.
         """
         tree = self.tree
-        b = tree.belief
         n = root_states.shape[0]
-        b["visits"][ROOT] += n
-        b["heuristic_sum"][ROOT] += self._leaf_values(root_states).sum()
+        tree["visits"][ROOT] += n
+        tree["heuristic_sum"][ROOT] += self._leaf_values(root_states).sum()
         nodes = torch.full((n,), ROOT, dtype=torch.long, device=tree.device)
         active = torch.ones(n, dtype=torch.bool, device=tree.device)
         states = root_states
         levels = [nodes[:1]]
         steps = torch.zeros((), dtype=torch.long, device=tree.device)
-        for level in range(depth):
+        for _ in range(depth):
             steps += active.sum()
             nodes, states, active, num_active = self._step_level(nodes, states, active)
             levels.append(nodes)
@@ -240,14 +241,10 @@ class VOPP(Planner):
 
     def _sample_actions(self, logits: torch.Tensor) -> torch.Tensor:
         """a ~ softmax(logits) per row by inverse CDF: ``[B, A] -> [B]`` int64."""
-        weights = torch.exp(logits - logits.amax(dim=1, keepdim=True))
+        weights = _exp_shifted(logits, logits.amax(dim=1, keepdim=True))
         cumulative = torch.cumsum(weights, dim=1)
         u = torch.rand(logits.shape[0], 1, generator=self._generator, device=logits.device, dtype=logits.dtype)
         return (cumulative < u * cumulative[:, -1:]).sum(dim=1).clamp_(max=self.num_actions - 1)
-
-    def _prior(self, nodes: torch.Tensor) -> torch.Tensor:
-        """Preference of an unexpanded action, H(b) - log|A| / eta: ``[B] -> [B]``."""
-        return self.tree.leaf_estimate(nodes) - math.log(self.num_actions) / self.config.eta
 
     def _step_level(
         self, nodes: torch.Tensor, states: torch.Tensor, active: torch.Tensor
@@ -259,87 +256,75 @@ class VOPP(Planner):
         go on ``[B]`` and how many do (the simulations come back sorted by action node).
         """
         tree, cfg, wm, task = self.tree, self.config, self.world_model, self.task
-        b, a = tree.belief, tree.action
-        n, num_actions = nodes.shape[0], self.num_actions
+        n = nodes.shape[0]
         generator, device = self._generator, nodes.device
-        tree.reserve(n, n)
+        tree.reserve(n)
 
-        # Act from the reference policy softmax(eta Psi_eff(b, .)), then step the model.
-        action_rows = b["action_node"][nodes]
-        prior = self._prior(nodes)
-        logits = torch.where(action_rows >= 0, b["psi"][nodes], prior[:, None]) * cfg.eta
-        actions = self._sample_actions(logits)
+        # Act from the reference policy softmax(eta Psi(b, .)), then step the model.
+        actions = self._sample_actions(tree["psi"].index_select(0, nodes) * cfg.eta)
         next_states = wm.sample_next_states(states, actions, generator=generator)
         rewards = task.reward(states, actions, next_states)
         going_on = active & ~task.is_terminal(next_states)
         observations = wm.sample_observations(next_states, actions, generator=generator)
 
-        # Group by action node (b, a), the simulations that go on first within each group.
-        key, order = torch.sort((nodes * num_actions + actions) * 2 + (~going_on).long())
-        nodes, actions, prior = nodes[order], actions[order], prior[order]
-        next_states, observations = next_states[order], observations[order]
-        rewards, active, going_on = rewards[order], active[order], going_on[order]
-        position = torch.arange(n, device=device)
-        _, action_group, action_group_size = torch.unique_consecutive(key >> 1, return_inverse=True, return_counts=True)
-        action_group_start = (torch.cumsum(action_group_size, 0) - action_group_size)[action_group]
+        # Group by action node u * A + a, the simulations that go on first within each group.
+        key, order = torch.sort((nodes * self.num_actions + actions) * 2 + (~going_on).long())
+        action_node = key >> 1
+        actions, next_states, observations, rewards, active, going_on = (
+            x.index_select(0, order) for x in (actions, next_states, observations, rewards, active, going_on)
+        )
         _, group, group_size = torch.unique_consecutive(key, return_inverse=True, return_counts=True)
-        group_start = (torch.cumsum(group_size, 0) - group_size)[group]
-        group_size = group_size[group]
-        rank = position - group_start
-
-        # Expand (b, a) where it is new: one action node per group.
-        action_node = b["action_node"][nodes, actions]
-        fresh = action_node < 0
-        opens = fresh & (position == action_group_start)
-        num_opened = int(opens.sum())
-        if num_opened:
-            opened_ids = tree.num_action + torch.cumsum(opens, 0) - 1
-            action_node = torch.where(fresh, opened_ids[action_group_start], action_node)
-            tree.new_action_nodes(num_opened)
-            b["action_node"][nodes, actions] = action_node
-            b["psi"][nodes, actions] = torch.where(fresh, prior, b["psi"][nodes, actions])
-        a["visits"].index_add_(0, action_node, active.long())
-        a["reward_sum"].index_add_(0, action_node, torch.where(active, rewards, 0).double())
+        group_start = (torch.cumsum(group_size, 0) - group_size).index_select(0, group)
+        group_size = group_size.index_select(0, group)
+        rank = torch.arange(n, device=device) - group_start
+        tree.flat("action_visits").index_add_(0, action_node, active.double())
+        tree.flat("action_return").index_add_(0, action_node, torch.where(active, rewards.double(), 0.0))
 
         # Progressive widening for every group at once.
-        visits = a["visits"][action_node]
-        old_children = a["num_children"][action_node]
-        allowed = torch.ceil(cfg.k_o * visits.double() ** cfg.alpha_o).long()
-        widen = torch.minimum((allowed - old_children).clamp(min=0), group_size)
-        widen = torch.where(going_on, widen, 0)
+        visits = tree.flat("action_visits").index_select(0, action_node)
+        old_children = tree.flat("num_children").index_select(0, action_node)
+        allowed = torch.ceil(cfg.k_o * visits**cfg.alpha_o).long()
+        widen = torch.minimum((allowed - old_children).clamp(min=0), group_size) * going_on
         creates = rank < widen
         children = old_children + widen
-        moves = going_on & (rank == 0) & (children > a["child_capacity"][action_node])
-        moved = torch.nonzero(moves).squeeze(1)
-        tree.move_child_blocks(action_node[moved], children[moved])
-        block_start = a["child_start"][action_node]
+        capacity = tree.flat("child_capacity").index_select(0, action_node)
+        moved = torch.nonzero(going_on & (rank == 0) & (children > capacity)).squeeze(1)
+        tree.move_child_blocks(action_node.index_select(0, moved), children.index_select(0, moved))
+        block_start = tree.flat("child_start").index_select(0, action_node)
+        new_ids = tree.num_nodes + torch.cumsum(creates, 0) - 1
         created = torch.nonzero(creates).squeeze(1)
-        num_created = created.numel()
-        new_ids = tree.num_belief + torch.cumsum(creates, 0) - 1
-        tree.new_belief_nodes(
-            num_created, action_node[created], observations[created], next_states[created]
+        created_under = action_node.index_select(0, created)
+        tree.new_nodes(
+            created.numel(), created_under, observations.index_select(0, created), next_states.index_select(0, created)
         )
-        tree.child_pool[block_start[created] + old_children[created] + rank[created]] = new_ids[created]
-        a["num_children"][action_node[created]] = children[created]
-        pick = (torch.rand(n, generator=generator, device=device) * children).long()
+        slots = (block_start + old_children + rank).index_select(0, created)
+        tree.child_pool.index_copy_(0, slots, new_ids.index_select(0, created))
+        tree.flat("num_children").index_copy_(0, created_under, children.index_select(0, created))
+        pick = (torch.rand(n, generator=generator, device=device, dtype=torch.float64) * children).long()
         pick = torch.minimum(pick, (children - 1).clamp(min=0))
         new_branch = pick >= old_children
         creator = (group_start + pick - old_children).clamp(0, n - 1)
-        pool_slot = torch.where(new_branch, 0, block_start + pick)
-        child = torch.where(new_branch, new_ids[creator], tree.child_pool[pool_slot])
+        old_child = tree.child_pool.index_select(0, torch.where(new_branch, 0, block_start + pick))
+        child = torch.where(new_branch, new_ids.index_select(0, creator), old_child)
         child = torch.where(creates, new_ids, child)
         child = torch.where(going_on, child, SINK)
 
         # Joining simulations: resample the successor against the branch's observation.
         joins = torch.nonzero(going_on & ~creates).squeeze(1)
         if joins.numel():
-            next_states[joins] = self._resample(
-                joins, child[joins], actions[joins], next_states, group_start[joins], group_size[joins]
+            resampled = self._resample(
+                joins,
+                child.index_select(0, joins),
+                actions.index_select(0, joins),
+                next_states,
+                group_start.index_select(0, joins),
+                group_size.index_select(0, joins),
             )
+            next_states.index_copy_(0, joins, resampled)
 
         # Arrive: count the visit and add the leaf value of the state.
-        b["visits"].index_add_(0, child, going_on.long())
-        b["heuristic_sum"].index_add_(0, child, torch.where(going_on, self._leaf_values(next_states), 0.0))
+        tree["visits"].index_add_(0, child, going_on.double())
+        tree["heuristic_sum"].index_add_(0, child, torch.where(going_on, self._leaf_values(next_states), 0.0))
         return child, next_states, going_on, int(going_on.sum())
 
     def _resample(
@@ -355,67 +340,85 @@ class VOPP(Planner):
 
         Candidates per simulation: the branch's reference state, its own successor and K - 2
         successors of its group (``successors [B, S]`` rows ``group_start .. + group_size``), drawn
-        by Gumbel-max on log-likelihood / lambda against the branch's observation. ``-> [J, S]``.
+        by Gumbel-max on log-likelihood / lambda against the branch's observation, each group
+        candidate weighted by the share of the group it stands for (an importance-sampling stand-in
+        for resampling over the reference state and the whole group). ``-> [J, S]``.
         """
         tree, cfg = self.tree, self.config
         num, k = joins.numel(), cfg.num_candidates
-        device = joins.device
-        mates = group_start[:, None] + (
-            torch.rand(num, k - 2, generator=self._generator, device=device) * group_size[:, None]
-        ).long().clamp(max=successors.shape[0] - 1)
+        device, generator = joins.device, self._generator
+        offsets = torch.rand(num, k - 2, generator=generator, device=device, dtype=torch.float64) * group_size[:, None]
+        mates = (group_start[:, None] + offsets.long()).clamp(max=successors.shape[0] - 1)
         candidates = torch.cat(
-            [tree.belief["state"][branch][:, None], successors[joins][:, None], successors[mates]], dim=1
+            [
+                tree["state"].index_select(0, branch)[:, None],
+                successors.index_select(0, joins)[:, None],
+                successors.index_select(0, mates.view(-1)).view(num, k - 2, -1),
+            ],
+            dim=1,
         )
-        observations = tree.belief["obs"][branch]
-        flat_obs = observations.repeat_interleave(k, dim=0)
+        observations = tree["obs"].index_select(0, branch).repeat_interleave(k, dim=0)
         log_lik = self.world_model.log_likelihood(
-            candidates.reshape(num * k, -1), actions.repeat_interleave(k), flat_obs
+            candidates.view(num * k, -1), actions.repeat_interleave(k), observations
         ).view(num, k)
-        log_lik = torch.nan_to_num(log_lik.to(cfg.dtype), nan=-torch.inf)
-        gumbel = -torch.log(-torch.log(torch.rand(num, k, generator=self._generator, device=device, dtype=cfg.dtype)))
-        choice = torch.argmax(log_lik / cfg.lam + gumbel, dim=1)
+        log_weight = torch.nan_to_num(log_lik.to(cfg.dtype), nan=-torch.inf) / cfg.lam
+        # The K - 1 group candidates each stand for group_size / (K - 1) members of the group.
+        log_weight[:, 1:] += torch.log(group_size.to(cfg.dtype) / (k - 1))[:, None]
+        uniform = torch.rand(num, k, generator=generator, device=device, dtype=cfg.dtype)
+        choice = torch.argmax(log_weight - torch.log(-torch.log(uniform)), dim=1)
         return candidates[torch.arange(num, device=device), choice]
 
     # --- backup ---------------------------------------------------------------------------
-    def _values(self, nodes: torch.Tensor, psi: torch.Tensor | None = None) -> torch.Tensor:
-        """V(b) = (1/eta) logsumexp(eta Psi_eff(b, .)): ``[B] -> [B]`` (Psi_eff given or read)."""
-        if psi is None:
-            psi = self._effective_psi(nodes)
-        return torch.logsumexp(psi * self.config.eta, dim=1) / self.config.eta
+    def _log_sum_exp(self, psi: torch.Tensor) -> torch.Tensor:
+        """V = (1/eta) log sum_a exp(eta Psi[:, a]): ``[B, A] -> [B]``."""
+        scaled = psi * self.config.eta
+        top = scaled.amax(dim=1, keepdim=True)
+        return (top[:, 0] + torch.log(_exp_shifted(scaled, top).sum(dim=1))) / self.config.eta
 
-    def _effective_psi(self, nodes: torch.Tensor) -> torch.Tensor:
-        """Psi(b, .) with the prior in place of unexpanded actions: ``[B] -> [B, A]``."""
-        b = self.tree.belief
-        expanded = b["action_node"][nodes] >= 0
-        return torch.where(expanded, b["psi"][nodes], self._prior(nodes)[:, None])
+    def _prior(self, nodes: torch.Tensor) -> torch.Tensor:
+        """Preference of an unexpanded action, H(b) + (1/eta) log(1/|A|): ``[B] -> [B, 1]``."""
+        prior = self.tree.leaf_estimate(nodes) - math.log(self.num_actions) / self.config.eta
+        return prior.to(self.config.dtype)[:, None]
+
+    def _effective_psi(self, nodes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Psi(b, .) with the current prior for unexpanded actions, the prior and the 0/1 mask of
+        expanded actions: ``[B] -> [B, A], [B, 1], [B, A]``."""
+        tree = self.tree
+        expanded = tree["action_visits"].index_select(0, nodes).clamp(max=1).to(self.config.dtype)
+        prior = self._prior(nodes)
+        psi = torch.lerp(prior.expand(-1, self.num_actions), tree["psi"].index_select(0, nodes), expanded)
+        return psi, prior, expanded
+
+    def _values(self, nodes: torch.Tensor) -> torch.Tensor:
+        """V(b) of ``nodes [B] -> [B]``."""
+        return self._log_sum_exp(self._effective_psi(nodes)[0])
 
     def _backup(self, levels: list[torch.Tensor]) -> None:
         """The PORPP backup of the visited nodes, bottom-up, level by level.
 
         ``levels[d] [B_d]``: belief nodes visited at depth d (duplicates and the sink allowed).
-        Per node: Psi(b, a) <- Psi(b, a) - V(b) + Q(b, a) for every expanded a, V(b) recomputed,
-        and the parent's sum_o N(o) V(o) corrected by the change of N(b) V(b).
+        Per node: Psi(b, a) <- Psi(b, a) - V(b) + Q(b, a) for every expanded a, unexpanded actions
+        set to the prior, V(b) recomputed, and the parent's sum_o N(o) V(o) corrected by the change
+        of N(b) V(b) (once per distinct node).
         """
         tree, gamma = self.tree, self.gamma
-        b, a = tree.belief, tree.action
         for nodes in reversed(levels):
-            action_rows = b["action_node"][nodes]
-            expanded = action_rows >= 0
-            safe_rows = action_rows.clamp(min=0)
-            visits = a["visits"][safe_rows].clamp(min=1)
-            q = ((a["reward_sum"][safe_rows] + gamma * a["child_value_sum"][safe_rows]) / visits).to(tree.dtype)
-            prior = self._prior(nodes)[:, None]
-            psi = torch.where(expanded, b["psi"][nodes], prior)
-            old_value = self._values(nodes, psi)
-            psi = torch.where(expanded, psi - old_value[:, None] + q, prior)
-            value = self._values(nodes, psi)
-            b["psi"][nodes] = psi
-            weighted = b["visits"][nodes] * value.double()
-            # One correction per distinct node: the position that wins a scatter to the node's
-            # scratch cell stands for all its duplicates.
+            psi, prior, expanded = self._effective_psi(nodes)
+            action_visits = tree["action_visits"].index_select(0, nodes).clamp(min=1)
+            q = (tree["action_return"].index_select(0, nodes) / action_visits).to(self.config.dtype)
+            psi = torch.lerp(prior.expand(-1, self.num_actions), psi - self._log_sum_exp(psi)[:, None] + q, expanded)
+            tree["psi"].index_copy_(0, nodes, psi)
+            weighted = tree["visits"].index_select(0, nodes) * self._log_sum_exp(psi).double()
+            # The position that wins a scatter to the node's scratch cell stands for its duplicates.
             position = torch.arange(nodes.shape[0], device=nodes.device)
-            b["scratch"][nodes] = position
-            distinct = (b["scratch"][nodes] == position) & (nodes != SINK)
-            delta = torch.where(distinct, weighted - b["weighted_value"][nodes], 0.0)
-            a["child_value_sum"].index_add_(0, b["parent"][nodes], delta)
-            b["weighted_value"][nodes] = weighted
+            tree["scratch"].index_copy_(0, nodes, position)
+            distinct = (tree["scratch"].index_select(0, nodes) == position) & (nodes != SINK)
+            delta = torch.where(distinct, weighted - tree["weighted_value"].index_select(0, nodes), 0.0)
+            tree.flat("action_return").index_add_(0, tree["parent"].index_select(0, nodes), gamma * delta)
+            tree["weighted_value"].index_copy_(0, nodes, weighted)
+
+
+def _exp_shifted(x: torch.Tensor, top: torch.Tensor) -> torch.Tensor:
+    """exp(x - top) with the exponent clamped at -80: terms below e^-80 relative to the largest do
+    not count, and the clamp keeps exp off the (very slow, on CPU) denormal range."""
+    return torch.exp((x - top).clamp_(min=-80.0))

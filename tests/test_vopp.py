@@ -1,0 +1,199 @@
+"""VOPP: known optimal actions on Tiger, exact values on an enumerable problem, input errors."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+import torch
+
+import voila
+from voila.belief import ParticleBelief
+from voila.pomdp import Task, WorldModel
+
+# --- Tiger, ending when a door is opened ------------------------------------------------------
+LISTEN, OPEN_LEFT, OPEN_RIGHT = 0, 1, 2
+HEAR_CORRECT = 0.85
+
+
+class TigerWorld(WorldModel):
+    """State (tiger_right in {0, 1}, done in {0, 1}); listening hears the tiger's side with 0.85."""
+
+    state_dim = 2
+    obs_shape = (1,)
+    num_actions = 3
+
+    def sample_next_states(self, states, actions, generator=None):
+        done = torch.where(actions == LISTEN, states[:, 1], torch.ones_like(states[:, 1]))
+        return torch.stack([states[:, 0], done], dim=1)
+
+    def sample_observations(self, next_states, actions, generator=None):
+        u = torch.rand(next_states.shape[0], generator=generator, dtype=next_states.dtype)
+        correct = next_states[:, 0]
+        heard = torch.where(u < HEAR_CORRECT, correct, 1 - correct)
+        return torch.where(actions == LISTEN, heard, (u < 0.5).to(heard.dtype))[:, None]
+
+    def log_likelihood(self, next_states, actions, observations):
+        match = observations[:, 0] == next_states[:, 0]
+        listen = torch.where(match, math.log(HEAR_CORRECT), math.log(1 - HEAR_CORRECT))
+        return torch.where(actions == LISTEN, listen, math.log(0.5)).to(next_states.dtype)
+
+
+class TigerTask(Task):
+    discount = 0.95
+    max_steps = 50
+    num_actions = 3
+
+    def sample_initial_states(self, n, generator=None, device=None):
+        right = (torch.rand(n, generator=generator) < 0.5).float()
+        return torch.stack([right, torch.zeros(n)], dim=1)
+
+    def reward(self, states, actions, next_states):
+        right = states[:, 0] == 1
+        opened_tiger = ((actions == OPEN_LEFT) & ~right) | ((actions == OPEN_RIGHT) & right)
+        opened = actions != LISTEN
+        return torch.where(opened, torch.where(opened_tiger, -100.0, 10.0), -1.0)
+
+    def is_terminal(self, next_states):
+        return next_states[:, 1] == 1
+
+
+def tiger_belief(p_left: float) -> ParticleBelief:
+    """Two particles: tiger left (weight p_left) and tiger right."""
+    particles = torch.tensor([[0.0, 0.0], [1.0, 0.0]])
+    return ParticleBelief(particles, torch.tensor([p_left, 1 - p_left]).log())
+
+
+@pytest.mark.parametrize(
+    ("p_left", "optimal"),
+    # Value iteration on the belief simplex (gamma 0.95): at 0.5 listening is worth 3.8 against
+    # -45 for either door; at 0.97 listening (7.2) still beats opening the right door (6.7);
+    # at 0.995 opening the right door (9.45) beats listening (8.0).
+    [(0.5, LISTEN), (0.97, LISTEN), (0.995, OPEN_RIGHT), (0.005, OPEN_LEFT)],
+)
+def test_tiger_root_action_is_optimal(p_left, optimal):
+    config = voila.VOPPConfig(num_parallel_sims=4096, max_depth=12, max_simulations=4096 * 60, seed=1)
+    planner = voila.VOPP(TigerTask(), TigerWorld(), config)
+    action, info = planner.plan(tiger_belief(p_left), time_budget_s=60.0)
+    assert action == optimal, info["root_psi"]
+    assert isinstance(action, int)
+
+
+# --- an enumerable chain: exact belief-space value by brute force -------------------------------
+CHAIN_LENGTH, SUCCESS = 4, 0.7  # cells 0..4, the goal is cell 4; a move succeeds with 0.7
+
+
+class ChainWorld(WorldModel):
+    """x in {0..4}; actions left / stay / right; a move succeeds with 0.7, else x stays.
+
+    The observation is constant, so the belief after an action sequence is the exact predictive
+    distribution and the problem's value is a finite expectimax over action sequences."""
+
+    state_dim = 1
+    obs_shape = (1,)
+    num_actions = 3
+
+    def sample_next_states(self, states, actions, generator=None):
+        ok = torch.rand(states.shape[0], generator=generator, dtype=states.dtype) < SUCCESS
+        moved = (states[:, 0] + (actions - 1).to(states.dtype)).clamp(0, CHAIN_LENGTH)
+        return torch.where(ok, moved, states[:, 0])[:, None]
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return torch.zeros_like(next_states)
+
+    def log_likelihood(self, next_states, actions, observations):
+        return torch.zeros(next_states.shape[0], dtype=next_states.dtype)
+
+
+class ChainTask(Task):
+    discount = 0.9
+    max_steps = 20
+    num_actions = 3
+
+    def sample_initial_states(self, n, generator=None, device=None):
+        return torch.ones(n, 1)
+
+    def reward(self, states, actions, next_states):
+        return torch.where(self.is_terminal(next_states), 10.0, -1.0)
+
+    def is_terminal(self, next_states):
+        return next_states[:, 0] == CHAIN_LENGTH
+
+    def heuristic_value(self, states):
+        return 2.0 * states[:, 0]
+
+
+def chain_value(belief: dict[int, float], depth: int, task: ChainTask) -> float:
+    """max over actions of the exact expected return, depth levels, heuristic at the leaves."""
+    if depth == 0:
+        return sum(p * 2.0 * x for x, p in belief.items())
+    best = -math.inf
+    for action in range(3):
+        reward, going_on = 0.0, {}
+        for x, p in belief.items():
+            moved = min(max(x + action - 1, 0), CHAIN_LENGTH)
+            for nx, q in ((moved, SUCCESS), (x, 1 - SUCCESS)) if moved != x else ((x, 1.0),):
+                if nx == CHAIN_LENGTH:
+                    reward += p * q * 10.0
+                else:
+                    reward += p * q * -1.0
+                    going_on[nx] = going_on.get(nx, 0.0) + p * q
+        mass = sum(going_on.values())
+        rest = chain_value({x: p / mass for x, p in going_on.items()}, depth - 1, task) if mass > 0 else 0.0
+        best = max(best, reward + task.discount * mass * rest)
+    return best
+
+
+@pytest.mark.parametrize("start", [1.0, 2.0])
+def test_backup_matches_brute_force_value(start):
+    depth = 3
+    task = ChainTask()
+    exact = chain_value({int(start): 1.0}, depth, task)
+    config = voila.VOPPConfig(
+        num_parallel_sims=8192, max_depth=depth, depth_beta=depth, alpha_o=0.25, max_simulations=8192 * 60, seed=2
+    )
+    planner = voila.VOPP(task, ChainWorld(), config)
+    belief = ParticleBelief(torch.full((8, 1), start))
+    action, info = planner.plan(belief, time_budget_s=60.0)
+    assert info["max_depth"] == depth
+    assert planner.root_value() == pytest.approx(exact, abs=0.05)
+    # The root's best preference also tracks the value: Psi(root, a*) -> V(root).
+    assert max(p for p in info["root_psi"] if not math.isnan(p)) == pytest.approx(exact, abs=0.05)
+    assert action == 2  # moving right is the only way to the goal
+
+
+def test_brute_force_reference_is_sane():
+    # One step from x = 3: right reaches the goal with 0.7 (10) or stays (-1 + 0.9 * h(3) = 4.4).
+    task = ChainTask()
+    assert chain_value({3: 1.0}, 1, task) == pytest.approx(0.7 * 10 + 0.3 * (-1 + 0.9 * 6.0))
+    assert all(chain_value({x: 1.0}, d, task) > -10 for x, d in itertools.product(range(4), range(4)))
+
+
+# --- input errors ---------------------------------------------------------------------------------
+def test_bad_inputs_raise_clear_errors():
+    problem = voila.make("floor-positioning")
+    planner = voila.VOPP(problem.task, problem.world_model, voila.VOPPConfig(num_parallel_sims=64))
+    belief = problem.initial_belief(16)
+    with pytest.raises(ValueError, match="state_dim"):
+        planner.plan(ParticleBelief(torch.zeros(4, 3)), 0.1)
+    with pytest.raises(ValueError, match="time_budget_s"):
+        planner.plan(belief, 0.0)
+    with pytest.raises(ValueError, match="eta"):
+        voila.VOPPConfig(eta=0.0)
+    with pytest.raises(ValueError, match="num_candidates"):
+        voila.VOPPConfig(num_candidates=1)
+
+
+def test_floor_positioning_plan_reports_search_numbers():
+    problem = voila.make("floor-positioning")
+    config = voila.VOPPConfig(num_parallel_sims=512, max_depth=8, max_simulations=512 * 4)
+    planner = voila.VOPP(problem.task, problem.world_model, config)
+    action, info = planner.plan(problem.initial_belief(200, generator=torch.Generator().manual_seed(0)), 30.0)
+    assert 0 <= action < 9 and isinstance(action, int)
+    assert info["simulations"] == 512 * 4 and info["iterations"] == 4
+    assert info["sim_steps"] > info["simulations"] and 1 <= info["max_depth"] <= 8
+    assert info["tree_nodes"] > 1 and info["time_s"] > 0
+    # A second plan reuses the tree's buffers and gives a fresh tree.
+    _, again = planner.plan(problem.initial_belief(200), 30.0)
+    assert again["simulations"] == 512 * 4

@@ -12,6 +12,7 @@ import torch
 
 from voila.agent import run_episode
 from voila.baselines import EpisodeBuffer, RSACConfig, RSACPolicy, RSACTrainer, run_agent_episode, run_env_episode
+from voila.baselines.rsac import td_targets
 from voila.baselines.checkpoint import CorruptCheckpointError, latest_checkpoint, load_checkpoint
 from voila.planning.base import Planner
 from voila.problems import make
@@ -46,16 +47,161 @@ class CueMemoryEnv(gym.Env):
 MEMORY_STEPS = 5  # delay 4 + the decision
 
 
-def _train_memory(tmp_path, recurrent: bool, transitions: int) -> RSACTrainer:
-    config = RSACConfig(recurrent=recurrent, seed=0, eval_every=transitions, eval_episodes=100, buffer_episodes=2000)
-    trainer = RSACTrainer(CueMemoryEnv, config, tmp_path / ("rnn" if recurrent else "mlp"), "cue", MEMORY_STEPS, progress=False)
-    trainer.train(transitions)
-    return trainer
+def _memory_trainer(run_dir, **overrides) -> RSACTrainer:
+    config = RSACConfig(**{"seed": 0, "eval_episodes": 100, "buffer_episodes": 2000, **overrides})
+    return RSACTrainer(CueMemoryEnv, config, run_dir, "cue", MEMORY_STEPS, progress=False)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def test_recurrent_agent_solves_the_memory_task_and_a_memoryless_one_cannot(tmp_path):
-    torch.set_num_threads(1)
-    recurrent = _train_memory(tmp_path, True, 2500).curve[-1]
-    memoryless = _train_memory(tmp_path, False, 1000).curve[-1]
-    assert recurrent["success_rate"] >= 0.95, recurrent
-    assert memoryless["success_rate"] <= 0.7, memoryless
+    recurrent = _memory_trainer(tmp_path / "rnn", recurrent=True, eval_every=1000).train(1000)
+    memoryless = _memory_trainer(tmp_path / "mlp", recurrent=False, eval_every=1000).train(1000)
+    assert recurrent[0]["success_rate"] < 0.7  # untrained: a guess
+    assert recurrent[-1]["success_rate"] >= 0.95, recurrent[-1]
+    assert memoryless[-1]["success_rate"] <= 0.7, memoryless[-1]
+
+
+def _all_tensors(trainer: RSACTrainer) -> dict[str, torch.Tensor]:
+    agent = trainer.agent
+    out = {f"net.{k}": v for k, v in agent.state_dict().items()}
+    for name, optimizer in agent.optimizers().items():
+        for index, entry in optimizer.state_dict()["state"].items():
+            out |= {f"{name}.{index}.{k}": v for k, v in entry.items()}
+    out |= {f"buffer.{k}": v for k, v in trainer.buffer.state_tensors().items()}
+    out["rng"] = trainer.generator.get_state()
+    return out
+
+
+def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
+    kwargs = dict(eval_every=60, eval_episodes=4, initial_random_episodes=2, batch_episodes=8)
+    straight = _memory_trainer(tmp_path / "straight", **kwargs)
+    straight.train(180)
+    first = _memory_trainer(tmp_path / "resumed", **kwargs)
+    first.train(90)
+    resumed = _memory_trainer(tmp_path / "resumed", **kwargs)  # a new process would do this
+    assert (resumed.transitions, resumed.updates, resumed.episodes) == (first.transitions, first.updates, first.episodes)
+    a, b = _all_tensors(first), _all_tensors(resumed)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    resumed.train(180)
+    a, b = _all_tensors(straight), _all_tensors(resumed)
+    assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])]
+    points = {r["transitions"]: r["success_rate"] for r in resumed.curve}  # plus a point where train(90) ended
+    assert all(points[r["transitions"]] == r["success_rate"] for r in straight.curve)
+    csv_lines = (tmp_path / "resumed" / "curve.csv").read_text().splitlines()
+    assert csv_lines[0].startswith("transitions,") and len(csv_lines) == len(resumed.curve) + 1
+    assert (tmp_path / "resumed" / "curve.png").stat().st_size > 0
+
+
+def test_resume_refuses_another_config_and_reports_corrupt_checkpoints(tmp_path):
+    run = tmp_path / "run"
+    _memory_trainer(run, eval_every=50, eval_episodes=2).train(20)
+    with pytest.raises(ValueError, match="another config"):
+        _memory_trainer(run, eval_every=50, eval_episodes=2, lr=1e-3)
+    name = latest_checkpoint(run)
+    weights = run / f"{name}.safetensors"
+    weights.write_bytes(weights.read_bytes()[:100])
+    with pytest.raises(CorruptCheckpointError):
+        load_checkpoint(run)
+    with pytest.raises(CorruptCheckpointError):
+        RSACPolicy.load(run)
+    (run / "latest.json").write_text("{not json")
+    with pytest.raises(CorruptCheckpointError):
+        RSACPolicy.load(run)
+    with pytest.raises(FileNotFoundError, match="no RSAC checkpoint"):
+        RSACPolicy.load(tmp_path)
+    with pytest.raises(FileNotFoundError):
+        RSACPolicy.load(tmp_path / "missing")
+
+
+def test_td_target_bootstraps_through_time_outs_but_not_terminations():
+    rewards = torch.tensor([[1.0, 2.0]])
+    values = torch.tensor([[10.0, 20.0]])
+    terminated = torch.tensor([[0.0, 1.0]])
+    assert torch.allclose(td_targets(rewards, terminated, values, 0.5), torch.tensor([[6.0, 2.0]]))
+    truncated = torch.zeros(1, 2)  # a time-out: the last step still bootstraps
+    assert torch.allclose(td_targets(rewards, truncated, values, 0.5), torch.tensor([[6.0, 12.0]]))
+
+
+def test_buffer_pads_to_the_longest_sampled_episode():
+    buffer = EpisodeBuffer(capacity=3, max_steps=5, obs_dim=2)
+    for length in (2, 4, 3, 1):  # the fourth overwrites the first slot
+        buffer.add(torch.ones(length + 1, 2), torch.ones(length, dtype=torch.int64), torch.ones(length), torch.zeros(length))
+    assert len(buffer) == 3 and sorted(buffer.lengths.tolist()) == [1, 3, 4]
+    batch = buffer.sample(16, torch.Generator().manual_seed(0))
+    t = int(batch.lengths.max())
+    assert batch.observations.shape == (16, t + 1, 2) and batch.actions.shape == (16, t)
+    assert torch.equal(batch.mask.sum(1), batch.lengths.float())
+    assert torch.equal(batch.rewards, batch.mask)  # rewards are 1 on the steps, 0 on the padding
+
+
+class _Replay:
+    """Plays a fixed action list, as a planner (ignores the belief) or as a policy (ignores o_t)."""
+
+    def __init__(self, actions):
+        self.actions, self.t = actions, 0
+
+    def plan(self, belief, time_budget_s):
+        self.t += 1
+        return self.actions[self.t - 1], {"time_s": 0.0}
+
+    def reset(self):
+        self.t = 0
+
+    def act(self, observation):
+        self.t += 1
+        return self.actions[self.t - 1]
+
+    def observe_reward(self, reward):
+        pass
+
+
+Planner.register(_Replay)
+
+
+def test_agent_episodes_see_the_same_states_and_noise_as_planner_episodes():
+    problem = make("floor-positioning")
+    actions = [5, 5, 8, 2, 1, 4, 3, 0, 6, 7] * 20
+    for seed in (0, 7):
+        belief = problem.initial_belief(50, generator=torch.Generator().manual_seed(seed + 2))
+        planned = run_episode(problem, _Replay(actions), problem.world_model, belief, seed=seed, max_steps=15)
+        acted = run_agent_episode(problem, _Replay(actions), seed=seed, max_steps=15)
+        for p, a in zip(planned.steps, acted.steps, strict=True):
+            assert (p.state, p.next_state, p.observation, p.reward) == (a.state, a.next_state, a.observation, a.reward)
+        assert planned.discounted_return == acted.discounted_return
+
+
+def test_voila_evaluate_runs_a_trained_rsac_agent(tmp_path, capsys):
+    from voila.cli import main
+
+    run = tmp_path / "fp"
+    config = RSACConfig(eval_episodes=1, eval_every=10_000, initial_random_episodes=1, updates_per_transition=0.01)
+    trainer = RSACTrainer(lambda: gym.make("voila/FloorPositioning-v0"), config, run, "floor-positioning", 200, progress=False)
+    trainer.train(300)
+    assert trainer.updates >= 1
+    out = tmp_path / "eval.json"
+    args = ["evaluate", "floor-positioning", "--planner", "rsac", "--model", str(run), "--episodes", "2", "--json", str(out)]
+    assert main(args) == 0
+    summary = json.loads(out.read_text())
+    assert summary["episodes"] == 2 and [e["seed"] for e in summary["per_episode"]] == [0, 1]
+    assert 0 < summary["planning_time_per_step_mean"] < 0.1
+    policy = RSACPolicy.load(run)
+    by_hand = run_agent_episode(make("floor-positioning"), policy, seed=1).totals()
+    assert by_hand["discounted_return"] == summary["per_episode"][1]["discounted_return"]
+    assert main(["evaluate", "floor-positioning", "--planner", "rsac", "--model", str(tmp_path), "--episodes", "1"]) == 2
+    assert "no RSAC checkpoint" in capsys.readouterr().err
+    assert main(["baseline", "rsac", "no-such-problem", "--transitions", "10", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown problem" in capsys.readouterr().err
+
+
+def test_greedy_env_episode_reports_success_from_the_environment():
+    trainer = _memory_trainer("unused-run-dir", eval_episodes=1)  # no train(): nothing is written
+    result = run_env_episode(CueMemoryEnv(), trainer.agent.actor, seed=3, gamma=0.9, max_steps=MEMORY_STEPS)
+    assert result["steps"] == MEMORY_STEPS
+    assert result["discounted_return"] == pytest.approx(0.9**4 * (1.0 if result["success"] else -1.0))

@@ -66,6 +66,7 @@ class EpisodeBuffer:
             rewards=self.rewards[idx, :t],
             terminated=self.terminated[idx, :t],
             mask=mask,
+            lengths=lengths,
         )
 
     def state_tensors(self) -> dict[str, torch.Tensor]:

@@ -82,7 +82,25 @@ def _embed(in_dim: int, out_dim: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(in_dim, out_dim), nn.ReLU())
 
 
+def _valid(lengths: torch.Tensor | None, t: int) -> torch.Tensor | None:
+    """``lengths [B] -> [B, t]`` bool, True on each row's first ``lengths`` steps (None -> None)."""
+    return None if lengths is None else torch.arange(t, device=lengths.device)[None, :] < lengths[:, None]
+
+
 LSTMState = tuple[torch.Tensor, torch.Tensor]
+
+
+def _heads(z: torch.Tensor, heads: tuple[nn.Module, ...], valid: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
+    """Apply each head to ``z [B, T, D]``; with ``valid [B, T]`` bool only there (zeros elsewhere)."""
+    if valid is None:
+        return tuple(head(z) for head in heads)
+    rows = z[valid]  # [N, D]
+    outs = []
+    for head in heads:
+        y = head(rows)
+        out = y.new_zeros(*valid.shape, y.shape[-1])
+        outs.append(out.index_put((valid,), y))
+    return tuple(outs)
 
 
 class HistoryEncoder(nn.Module):
@@ -112,7 +130,11 @@ class HistoryEncoder(nn.Module):
         observations: torch.Tensor,
         state: LSTMState | None = None,
     ) -> tuple[torch.Tensor, LSTMState | None]:
-        """``[B, T] int64 (-1 = none), [B, T], [B, T, O] -> (h [B, T, H], (h_n, c_n) [L, B, H] each)``."""
+        """``[B, T] int64 (-1 = none), [B, T], [B, T, O] -> (h [B, T, H], (h_n, c_n) [L, B, H] each)``.
+
+        Padded batches run unpacked: the LSTM is causal, so padding after a row's end leaves its
+        valid outputs unchanged (on CPU a packed sequence was 5x slower than the fused padded pass).
+        """
         if self.lstm is None:
             return observations.new_zeros(*observations.shape[:2], 0), None
         onehot = F.one_hot(prev_actions.clamp(min=0), self.num_actions).to(observations.dtype)
@@ -139,10 +161,14 @@ class RecurrentActor(nn.Module):
         prev_rewards: torch.Tensor,
         observations: torch.Tensor,
         state: LSTMState | None = None,
+        lengths: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, LSTMState | None]:
-        """``[B, T], [B, T], [B, T, O] -> (logits [B, T, A], LSTM state)``."""
+        """``[B, T], [B, T], [B, T, O] -> (logits [B, T, A], LSTM state)``; with ``lengths [B]``
+        only each row's first ``lengths`` steps are computed (logits 0 past them)."""
         h, state = self.encoder(prev_actions, prev_rewards, observations, state)
-        return self.head(torch.cat([h, self.shortcut(observations)], dim=-1)), state
+        z = torch.cat([h, self.shortcut(observations)], dim=-1)
+        (logits,) = _heads(z, (self.head,), _valid(lengths, observations.shape[1]))
+        return logits, state
 
 
 class RecurrentCritic(nn.Module):
@@ -157,12 +183,26 @@ class RecurrentCritic(nn.Module):
         self.q2 = _mlp(self.encoder.out_dim + shortcut, config.head_layers, num_actions)
 
     def forward(
-        self, prev_actions: torch.Tensor, prev_rewards: torch.Tensor, observations: torch.Tensor
+        self,
+        prev_actions: torch.Tensor,
+        prev_rewards: torch.Tensor,
+        observations: torch.Tensor,
+        lengths: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``[B, T], [B, T], [B, T, O] -> (Q_1, Q_2) [B, T, A] each``."""
+        """``[B, T], [B, T], [B, T, O] -> (Q_1, Q_2) [B, T, A] each`` (0 past ``lengths [B]`` if given)."""
         h, _ = self.encoder(prev_actions, prev_rewards, observations)
         z = torch.cat([h, self.shortcut(observations)], dim=-1)
-        return self.q1(z), self.q2(z)
+        q1, q2 = _heads(z, (self.q1, self.q2), _valid(lengths, observations.shape[1]))
+        return q1, q2
+
+
+def td_targets(rewards: torch.Tensor, terminated: torch.Tensor, next_values: torch.Tensor, gamma: float) -> torch.Tensor:
+    """y_t = r_t + gamma (1 - d_t) V(h_{t+1}): ``[B, T] x 3 -> [B, T]``.
+
+    Only a termination (d_t = 1) stops bootstrapping; the last step of a time-out (truncated,
+    d_t = 0) bootstraps from the value of its final observation o_T, which the batch keeps.
+    """
+    return rewards + gamma * (1.0 - terminated) * next_values
 
 
 @dataclass
@@ -174,6 +214,7 @@ class Batch:
     rewards: torch.Tensor  # [B, T] float32
     terminated: torch.Tensor  # [B, T] float32: 1 where a_t ended the episode by termination
     mask: torch.Tensor  # [B, T] float32: 1 on the episode's steps, 0 on padding
+    lengths: torch.Tensor  # [B] int64: each episode's number of steps L (its o_0 .. o_L are valid)
 
     def history_inputs(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(prev_actions [B, T + 1] with -1 first, prev_rewards [B, T + 1] with 0 first, observations)``."""
@@ -219,14 +260,15 @@ class RSACAgent(nn.Module):
         num_valid = mask.sum().clamp(min=1.0)
         alpha = self.log_alpha.exp().detach()
 
-        logits, _ = self.actor(prev_actions, prev_rewards, observations)  # [B, T + 1, A]
+        inputs = batch.lengths + 1  # o_0 .. o_L: the heads skip the padding
+        logits, _ = self.actor(prev_actions, prev_rewards, observations, lengths=inputs)  # [B, T + 1, A]
         log_pi = F.log_softmax(logits, dim=-1)
         pi = log_pi.exp()
-        q1, q2 = self.critic(prev_actions, prev_rewards, observations)  # [B, T + 1, A]
+        q1, q2 = self.critic(prev_actions, prev_rewards, observations, inputs)  # [B, T + 1, A]
         with torch.no_grad():
-            tq1, tq2 = self.critic_target(prev_actions, prev_rewards, observations)
+            tq1, tq2 = self.critic_target(prev_actions, prev_rewards, observations, inputs)
             soft_value = (pi * (torch.minimum(tq1, tq2) - alpha * log_pi)).sum(-1)  # [B, T + 1]
-            target = batch.rewards + cfg.gamma * (1.0 - batch.terminated) * soft_value[:, 1:]  # [B, T]
+            target = td_targets(batch.rewards, batch.terminated, soft_value[:, 1:], cfg.gamma)  # [B, T]
         taken = batch.actions.unsqueeze(-1)
         q1_taken = q1[:, :-1].gather(-1, taken).squeeze(-1)
         q2_taken = q2[:, :-1].gather(-1, taken).squeeze(-1)

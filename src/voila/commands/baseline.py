@@ -62,9 +62,9 @@ def run_rsac(args) -> None:
         print(f"resuming {args.out} at {trainer.transitions} transitions")
     curve = trainer.train(args.transitions)
     last = curve[-1]
+    print(f"stopped at {trainer.transitions} transitions, {trainer.updates} updates, {trainer.wall_s:.0f} s of training")
     print(
-        f"{last['transitions']} transitions, {last['updates']} updates, {last['wall_s']:.0f} s: "
-        f"success {100 * last['success_rate']:.0f}%, "
+        f"last curve point, {last['transitions']} transitions: success {100 * last['success_rate']:.0f}%, "
         f"avg total discounted reward {last['discounted_return_mean']:.1f} +- {last['discounted_return_se']:.1f} "
         f"({config.eval_episodes} greedy evaluation episodes)"
     )

@@ -1,6 +1,8 @@
 """``voila bench``: throughput benchmarks that print JSON; each module in BENCHES adds one."""
 
-BENCHES: list = []  # register(bench_subparsers) functions, e.g. the planner and sampler benchmarks
+from voila.commands import bench_planner
+
+BENCHES: list = [bench_planner.register]  # register(bench_subparsers) functions, e.g. the planner and sampler benchmarks
 
 
 def register(subparsers) -> None:

@@ -1,0 +1,267 @@
+"""``voila bench planner``: VOPP's search throughput beside pomdp_py's POMCP, in one process.
+
+Both planners plan from the problem's initial belief with the true model for the same budget,
+after a warm-up, ``--runs`` times each; the JSON reports medians. A *simulation step* is one
+world-model transition taken inside the search (tree descent and rollout alike): VOPP reports
+it in ``info["sim_steps"]``; for POMCP the pomdp_py transition model below counts its calls.
+
+The reference is pomdp_py's POMCP (a Cython implementation; ``pip install voila[bench]``) on
+FloorPositioning written for pomdp_py here, a scalar pure-Python port of
+``voila.envs.floor_positioning`` (same walls, goals, rewards, noise; reaching the true goal leads
+to an absorbing terminal state). POMCP searches to ``--pomcp-depth`` with random rollouts.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import statistics
+import time
+from dataclasses import asdict
+
+import torch
+
+from voila.envs import floor_positioning as fp
+from voila.planning.vopp import VOPP, VOPPConfig
+from voila.problems import make
+
+
+def _import_pomdp_py():
+    try:
+        import pomdp_py
+    except ImportError as error:  # the benchmark extra is optional
+        raise SystemExit(
+            "the planner benchmark's reference needs pomdp_py: pip install 'voila[bench]' "
+            "(or pip install pomdp-py), or pass --no-reference"
+        ) from error
+    return pomdp_py
+
+
+def _pomdp_py_floor_positioning(pomdp_py, task: fp.FloorPositioningTask):
+    """FloorPositioning as pomdp_py model classes; returns (make_agent, transition_model)."""
+
+    class State(pomdp_py.State):
+        def __init__(self, x: float, y: float, done: bool = False):
+            self.x, self.y, self.done = x, y, done
+
+        def __deepcopy__(self, memo):  # immutable: POMCP deep-copies the root belief
+            return self
+
+        def __hash__(self):
+            return hash((self.x, self.y, self.done))
+
+        def __eq__(self, other):
+            return isinstance(other, State) and (self.x, self.y, self.done) == (other.x, other.y, other.done)
+
+    class Action(pomdp_py.Action):
+        def __init__(self, k: int):
+            self.k = k
+            self.dx, self.dy = fp.STEP * ((k % 3) - 1), fp.STEP * ((k // 3) - 1)
+
+        def __hash__(self):
+            return self.k
+
+        def __eq__(self, other):
+            return isinstance(other, Action) and self.k == other.k
+
+    class Observation(pomdp_py.Observation):
+        def __init__(self, readings: tuple[float, ...]):
+            self.readings = readings
+
+        def __hash__(self):
+            return hash(self.readings)
+
+        def __eq__(self, other):
+            return isinstance(other, Observation) and self.readings == other.readings
+
+    actions = [Action(k) for k in range(fp.NUM_ACTIONS)]
+
+    def in_goal(x: float, y: float, lower: bool, goals) -> bool:
+        gx, gy = goals[0] if lower else goals[1]
+        return (x - gx) ** 2 + (y - gy) ** 2 + fp.GOAL_EPS <= fp.GOAL_RADIUS_SQ
+
+    def move(s: State, a: Action) -> tuple[float, float]:
+        nx, ny = s.x + a.dx, s.y + a.dy
+        mid = fp.MIDDLE_WALL_Y
+        blocked = nx < 0 or nx > fp.ARENA_WIDTH or ny < 0 or ny > fp.ARENA_HEIGHT
+        blocked = blocked or (s.y <= mid < ny) or (ny < mid <= s.y)
+        for wx, lo, hi in fp.SHORT_WALLS:
+            crosses = (s.x <= wx < nx) or (nx < wx <= s.x)
+            if crosses and (lo < s.y < hi or lo < ny < hi):
+                blocked = True
+        if blocked and not in_goal(nx, ny, s.y <= mid, fp.TRUE_GOALS):
+            return s.x, s.y
+        return nx, ny
+
+    class TransitionModel(pomdp_py.TransitionModel):
+        """Deterministic moves; counts its calls (the simulation steps)."""
+
+        def __init__(self):
+            self.steps = 0
+
+        def sample(self, state, action):
+            self.steps += 1
+            if state.done:
+                return state
+            x, y = move(state, action)
+            return State(x, y, in_goal(x, y, y <= fp.MIDDLE_WALL_Y, task.true_goals))
+
+    def readings(x: float, y: float) -> tuple[float, float, float, float]:
+        left, right = x, fp.ARENA_WIDTH - x
+        for wx, lo, hi in fp.SHORT_WALLS:
+            if lo < y < hi:
+                if x > wx:
+                    left = min(left, x - wx)
+                if x < wx:
+                    right = min(right, wx - x)
+        down, up = y, fp.ARENA_HEIGHT - y
+        if 0 < x < fp.ARENA_WIDTH:
+            if y > fp.MIDDLE_WALL_Y:
+                down = min(down, y - fp.MIDDLE_WALL_Y)
+            if y < fp.MIDDLE_WALL_Y:
+                up = min(up, fp.MIDDLE_WALL_Y - y)
+        return left, down, right, up
+
+    class ObservationModel(pomdp_py.ObservationModel):
+        def sample(self, next_state, action):
+            return Observation(tuple(r + random.gauss(0.0, fp.OBS_STD) for r in readings(next_state.x, next_state.y)))
+
+    class RewardModel(pomdp_py.RewardModel):
+        def sample(self, state, action, next_state):
+            if state.done:
+                return 0.0
+            if next_state.done:
+                return task.goal_reward
+            lower = state.y <= fp.MIDDLE_WALL_Y
+            ax, ay = state.x + action.dx, state.y + action.dy
+            entered = in_goal(ax, ay, lower, task.false_goals) and not in_goal(state.x, state.y, lower, task.false_goals)
+            return task.step_reward + (task.false_goal_reward if entered else 0.0)
+
+    class PolicyModel(pomdp_py.RolloutPolicy):
+        def sample(self, state):
+            return random.choice(actions)
+
+        def get_all_actions(self, state=None, history=None):
+            return actions
+
+        def rollout(self, state, history=None):
+            return random.choice(actions)
+
+    transition = TransitionModel()
+
+    def make_agent(particles: list[tuple[float, float]]):
+        belief = pomdp_py.Particles([State(x, y) for x, y in particles])
+        return pomdp_py.Agent(belief, PolicyModel(), transition, ObservationModel(), RewardModel())
+
+    return make_agent, transition
+
+
+def _median_of(runs: list[dict], key: str) -> float:
+    return statistics.median(r[key] for r in runs)
+
+
+def run_vopp(problem, config: VOPPConfig, budget_s: float, runs: int, seed: int) -> dict:
+    """Median VOPP throughput over ``runs`` plans from b_0 (after one warm-up plan)."""
+    planner = VOPP(problem.task, problem.world_model, config)
+    belief = problem.initial_belief(2000, generator=torch.Generator().manual_seed(seed))
+    planner.plan(belief, budget_s)  # warm-up: allocations, first-call costs
+    results = []
+    for _ in range(runs):
+        _, info = planner.plan(belief, budget_s)
+        results.append(
+            {
+                "sim_steps_per_s": info["sim_steps"] / info["time_s"],
+                "sims_per_s": info["simulations"] / info["time_s"],
+                "max_depth_reached": info["max_depth"],
+                "tree_nodes": info["tree_nodes"],
+                "iterations": info["iterations"],
+            }
+        )
+    return {key: _median_of(results, key) for key in results[0]}
+
+
+def run_pomcp(problem, budget_s: float, runs: int, depth: int, seed: int) -> dict:
+    """Median POMCP throughput over ``runs`` plans from b_0 (after one warm-up plan)."""
+    pomdp_py = _import_pomdp_py()
+    random.seed(seed)
+    make_agent, transition = _pomdp_py_floor_positioning(pomdp_py, problem.task)
+    particles = problem.task.sample_initial_states(2000, generator=torch.Generator().manual_seed(seed)).tolist()
+    results = []
+    for run in range(runs + 1):
+        agent = make_agent(particles)
+        planner = pomdp_py.POMCP(
+            max_depth=depth,
+            planning_time=budget_s,
+            discount_factor=problem.task.discount,
+            exploration_const=100.0,
+            rollout_policy=agent.policy_model,
+        )
+        transition.steps = 0
+        start = time.perf_counter()
+        planner.plan(agent)
+        elapsed = time.perf_counter() - start
+        if run == 0:
+            continue  # warm-up
+        results.append(
+            {
+                "sim_steps_per_s": transition.steps / elapsed,
+                "sims_per_s": planner.last_num_sims / elapsed,
+            }
+        )
+    return {key: _median_of(results, key) for key in results[0]}
+
+
+def register(bench_subparsers) -> None:
+    parser = bench_subparsers.add_parser("planner", help="VOPP search throughput vs pomdp_py's POMCP (JSON)")
+    parser.add_argument("--problem", default="floor-positioning", help="problem name (the reference needs floor-positioning)")
+    parser.add_argument("--budget", type=float, default=1.0, help="planning seconds per measured plan")
+    parser.add_argument("--runs", type=int, default=5, help="measured plans per planner (median reported)")
+    parser.add_argument("--num-parallel-sims", type=int, default=VOPPConfig.num_parallel_sims)
+    parser.add_argument("--max-depth", type=int, default=VOPPConfig.max_depth, help="VOPP's maximum search depth")
+    parser.add_argument("--pomcp-depth", type=int, default=VOPPConfig.max_depth, help="POMCP's max_depth")
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    parser.add_argument("--device", default="cpu", help="torch device of VOPP")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-reference", action="store_true", help="skip the pomdp_py POMCP reference")
+    parser.add_argument("--json", default=None, help="also write the JSON here")
+    parser.set_defaults(func=run)
+
+
+def run(args) -> None:
+    if args.runs < 1 or args.budget <= 0:
+        raise SystemExit("--runs must be >= 1 and --budget > 0")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    problem = make(args.problem)
+    config = VOPPConfig(
+        num_parallel_sims=args.num_parallel_sims, max_depth=args.max_depth, device=args.device, seed=args.seed
+    )
+    vopp = run_vopp(problem, config, args.budget, args.runs, args.seed)
+    result = {
+        "problem": args.problem,
+        "budget_s": args.budget,
+        "runs": args.runs,
+        "torch_threads": torch.get_num_threads(),
+        "device": args.device,
+        "num_parallel_sims": config.num_parallel_sims,
+        **vopp,
+        "vopp_config": {k: (str(v) if isinstance(v, torch.dtype) else v) for k, v in asdict(config).items()},
+    }
+    if not args.no_reference:
+        if args.problem != "floor-positioning":
+            raise SystemExit("the pomdp_py reference exists for floor-positioning only; pass --no-reference")
+        pomcp = run_pomcp(problem, args.budget, args.runs, args.pomcp_depth, args.seed)
+        result.update(
+            {
+                "reference": "pomdp_py POMCP",
+                "reference_sim_steps_per_s": pomcp["sim_steps_per_s"],
+                "reference_sims_per_s": pomcp["sims_per_s"],
+                "reference_max_depth": args.pomcp_depth,
+                "ratio_vs_reference": vopp["sim_steps_per_s"] / pomcp["sim_steps_per_s"],
+            }
+        )
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")

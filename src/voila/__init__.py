@@ -7,6 +7,7 @@ The public API: problems (``make``, ``problems``), the interfaces (``WorldModel`
 from voila.agent import EpisodeResult, StepRecord, run_episode
 from voila.belief import FilterConfig, ParticleBelief, systematic_resample
 from voila.envs.gym_env import register_envs
+from voila.learning import load_world_model
 from voila.planning import VOPP, GreedyConfig, GreedyPlanner, Planner, VOPPConfig, make_planner
 from voila.pomdp import Task, WorldModel, unchecked
 from voila.problems import Problem, make, problems
@@ -26,6 +27,7 @@ __all__ = [
     "VOPP",
     "VOPPConfig",
     "WorldModel",
+    "load_world_model",
     "make",
     "make_planner",
     "problems",

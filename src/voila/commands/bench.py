@@ -1,8 +1,8 @@
 """``voila bench``: throughput benchmarks that print JSON; each module in BENCHES adds one."""
 
-from voila.commands import bench_planner
+from voila.commands import bench_planner, bench_samplers
 
-BENCHES: list = [bench_planner.register]  # register(bench_subparsers) functions, e.g. the planner and sampler benchmarks
+BENCHES: list = [bench_planner.register, bench_samplers.register]  # register(bench_subparsers) functions, e.g. the planner and sampler benchmarks
 
 
 def register(subparsers) -> None:

@@ -1,0 +1,45 @@
+"""``voila assess``: learned samplers and likelihood against the simulator, on held-out episodes."""
+
+import json
+from pathlib import Path
+
+from voila.learning.io import write_json
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("assess", help="two-sample distances and likelihood ranking vs the simulator")
+    parser.add_argument("model", help="model directory (from `voila train`)")
+    parser.add_argument("--data", default=None, help="dataset directory (default: the one the model was trained on)")
+    parser.add_argument("--json", default=None, help="write the report here")
+    parser.add_argument("--conditions", type=int, default=200, help="held-out (s, a) conditions")
+    parser.add_argument("--samples", type=int, default=64, help="samples per condition and sampler")
+    parser.add_argument("--ode-steps", default="1,2,5,10,25,50,100", help="ODE step counts of the diffusion sampler")
+    parser.add_argument("--candidates", type=int, default=64, help="B: candidates of the likelihood ranking")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu")
+    parser.set_defaults(func=run)
+
+
+def run(args) -> None:
+    from voila.learning.assess import assess
+    from voila.learning.data import load_dataset
+    from voila.learning.world_model import load_world_model, read_model_meta
+    from voila.problems import make
+
+    meta = read_model_meta(args.model)
+    data_dir = args.data or meta.get("dataset_dir")
+    if not data_dir or not Path(data_dir).exists():
+        raise FileNotFoundError(f"the model's dataset {data_dir!r} is not there; pass --data DIR")
+    data = load_dataset(data_dir)
+    cfg = meta["train_config"]
+    _, held = data.split(cfg["holdout_fraction"], cfg["seed"])
+    model = load_world_model(args.model, device=args.device, diffusion=True)
+    bf16 = load_world_model(args.model, device=args.device, dtype="bfloat16")
+    steps = tuple(int(x) for x in args.ode_steps.split(","))
+    report = assess(model, make(meta["problem"]).world_model, held, conditions=args.conditions, samples=args.samples,
+                    steps=steps, candidates=args.candidates, seed=args.seed, bf16_model=bf16)
+    report["model"] = str(args.model)
+    print(json.dumps(report, indent=2))
+    if args.json:
+        write_json(args.json, report)
+        print(f"report written to {args.json}")

@@ -1,0 +1,32 @@
+"""``voila train``: train f_T, f_Z and l on a dataset (resumes an interrupted run)."""
+
+import json
+
+import torch
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("train", help="learn the world model (f_T, f_Z, l) from a dataset")
+    parser.add_argument("problem", help="problem name the dataset was collected on")
+    parser.add_argument("--data", required=True, help="dataset directory (from `voila collect`)")
+    parser.add_argument("--out", required=True, help="model directory (weights, configs, logs); resumed if present")
+    parser.add_argument("--profile", default="fast", choices=["paper", "fast"], help="network sizes and schedules")
+    parser.add_argument("--seed", type=int, default=0, help="seed of initialisation, batches and noise")
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    parser.set_defaults(func=run)
+
+
+def run(args) -> None:
+    from voila.learning.config import PROFILES
+    from voila.learning.data import load_dataset
+    from voila.learning.training import train_world_model
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    data = load_dataset(args.data)
+    if data.header["problem"] != args.problem:
+        raise ValueError(f"the dataset at {args.data} was collected on {data.header['problem']!r}, not {args.problem!r}")
+    cfg = PROFILES[args.profile].replace(seed=args.seed)
+    summary = train_world_model(data, args.out, cfg, data_dir=args.data)
+    print(json.dumps(summary, indent=2))
+    print(f"model written to {args.out}; load it with voila.load_world_model({args.out!r})")

@@ -1,0 +1,94 @@
+"""Training configurations: one :class:`ComponentConfig` per learned network, two profiles.
+
+``PAPER``: the paper's network sizes (transition denoiser 5 x 1024, observation denoiser 5 x 512,
+distilled samplers 4 x 1024, likelihood 3 x 256, conv autoencoder with a 2 x 512 MLP to a 64-D
+latent). ``FAST``: small networks and short schedules for a 2-core CPU (under 600 s in all on
+FloorPositioning), sized for planning: the planner calls f_T, f_Z and l on 10^4-10^5 rows
+many times a second, so small generators also plan faster.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class ComponentConfig:
+    """Size and optimisation of one network."""
+
+    width: int  # hidden width of the MLP
+    num_layers: int  # number of hidden layers
+    steps: int  # optimiser steps
+    batch_size: int  # rows per step (for the likelihood: B of the B x B InfoNCE)
+    lr: float  # peak AdamW learning rate (linear warm-up, then cosine decay to lr / 20)
+    warmup_steps: int = 200  # linear warm-up steps
+    weight_decay: float = 0.0  # AdamW weight decay
+    grad_clip: float = 1.0  # max global gradient norm
+    amp: bool = False  # bfloat16 autocast in training (uses AMX on recent Intel CPUs); weights stay float32
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything ``voila train`` does; saved as ``config.json`` beside the weights."""
+
+    profile: str  # name of the profile this config came from ("paper", "fast" or "custom")
+    transition_diffusion: ComponentConfig  # denoiser v_T of the transition diffusion model
+    transition_distilled: ComponentConfig  # f_T(s, a, omega_T)
+    observation_diffusion: ComponentConfig  # denoiser v_Z (of o, or of the latent z for images)
+    observation_distilled: ComponentConfig  # f_Z(s', a, omega_Z)
+    likelihood: ComponentConfig  # l(s', a, o)
+    autoencoder: ComponentConfig  # E, D (image observations only); width/num_layers of its MLPs
+    latent_dim: int = 64  # dim of the image latent z (paper: 64)
+    time_dim: int = 32  # sinusoidal features of tau fed to the denoisers
+    distill_ode_steps: int = 25  # DDIM steps of the teacher when making distillation targets
+    distill_targets_per_row: int = 4  # ODE targets per training row, each with a fresh omega
+    distill_target_batch: int = 16384  # rows per batched ODE solve
+    likelihood_directions: str = "both"  # InfoNCE normalisation: "observations" (paper), "states", "both"
+    likelihood_residual: bool = True  # l also sees r = (x - f_Z(s', a, 0)) / sigma_r, plus q * r^2 (see likelihood.py)
+    likelihood_group: int = 8  # likelihood batches: B / group anchors, each with group - 1 near neighbours (1 = random)
+    likelihood_neighbours: int = 32  # the near neighbours (in normalised s') a group draws from
+    holdout_fraction: float = 0.05  # episodes held out for `voila assess`
+    seed: int = 0  # seeds batches, noise and initialisation
+    checkpoint_every_s: float = 30.0  # save a resumable checkpoint at least this often
+    log_every: int = 50  # steps between rows of the loss logs
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        d = dict(d)
+        for k in ("transition_diffusion", "transition_distilled", "observation_diffusion",
+                  "observation_distilled", "likelihood", "autoencoder"):
+            d[k] = ComponentConfig(**d[k])
+        return cls(**d)
+
+    def replace(self, **changes) -> TrainConfig:
+        return dataclasses.replace(self, **changes)
+
+
+PAPER = TrainConfig(
+    profile="paper",
+    transition_diffusion=ComponentConfig(width=1024, num_layers=5, steps=20000, batch_size=1024, lr=3e-4, amp=True),
+    transition_distilled=ComponentConfig(width=1024, num_layers=4, steps=10000, batch_size=1024, lr=3e-4, amp=True),
+    observation_diffusion=ComponentConfig(width=512, num_layers=5, steps=20000, batch_size=1024, lr=3e-4, amp=True),
+    observation_distilled=ComponentConfig(width=1024, num_layers=4, steps=10000, batch_size=1024, lr=3e-4, amp=True),
+    likelihood=ComponentConfig(width=256, num_layers=3, steps=5000, batch_size=512, lr=3e-4, amp=True),
+    autoencoder=ComponentConfig(width=512, num_layers=2, steps=5000, batch_size=128, lr=3e-4),
+    distill_ode_steps=50,
+)
+
+FAST = TrainConfig(
+    profile="fast",
+    transition_diffusion=ComponentConfig(width=256, num_layers=4, steps=4000, batch_size=512, lr=1e-3),
+    transition_distilled=ComponentConfig(width=256, num_layers=3, steps=3000, batch_size=512, lr=1e-3),
+    observation_diffusion=ComponentConfig(width=256, num_layers=4, steps=4000, batch_size=512, lr=1e-3),
+    observation_distilled=ComponentConfig(width=256, num_layers=3, steps=3000, batch_size=512, lr=1e-3),
+    likelihood=ComponentConfig(width=256, num_layers=3, steps=1500, batch_size=256, lr=1e-3, amp=True),
+    autoencoder=ComponentConfig(width=256, num_layers=2, steps=1500, batch_size=64, lr=1e-3),
+    distill_ode_steps=10,
+    distill_targets_per_row=2,
+)
+
+PROFILES = {"paper": PAPER, "fast": FAST}

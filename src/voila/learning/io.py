@@ -1,0 +1,92 @@
+"""Safe, atomic files: safetensors for arrays and weights, JSON for headers and configs.
+
+Never pickle. Every write goes to a temporary file in the destination's directory, is flushed
+to disk, then renamed over the destination with ``os.replace`` (atomic on POSIX), so an
+interrupted write leaves either the old file or none, never a truncated one.
+Every read names the file and what is wrong with it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save
+
+__all__ = ["CorruptFileError", "read_json", "read_tensors", "write_json", "write_tensors"]
+
+
+class CorruptFileError(ValueError):
+    """A file exists but cannot be read as what it should be (truncated, wrong format, bad values)."""
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_tensors(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict | None = None) -> None:
+    """Write ``tensors`` (contiguous CPU copies) and a JSON ``metadata`` dict atomically as safetensors.
+
+    The metadata is stored as one JSON string under the safetensors metadata key ``"json"``.
+    """
+    cpu = {k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}
+    meta = {"json": json.dumps(metadata or {}, sort_keys=True)}
+    _atomic_write_bytes(Path(path), save(cpu, metadata=meta))
+
+
+def read_tensors(path: str | Path, device: str | torch.device = "cpu") -> tuple[dict[str, torch.Tensor], dict]:
+    """Read a file written by :func:`write_tensors`: ``(tensors, metadata)``.
+
+    Raises ``FileNotFoundError`` if missing and :class:`CorruptFileError` if unreadable.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist")
+    try:
+        tensors = load_file(str(path), device=str(device))
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as f:
+            raw = (f.metadata() or {}).get("json", "{}")
+        metadata = json.loads(raw)
+    except (SafetensorError, OSError, json.JSONDecodeError, RuntimeError, ValueError) as error:
+        raise CorruptFileError(f"{path} is not a readable safetensors file ({error}); delete it and recreate it") from error
+    return tensors, metadata
+
+
+def write_json(path: str | Path, obj) -> None:
+    """Write ``obj`` as indented JSON, atomically."""
+    _atomic_write_bytes(Path(path), (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def read_json(path: str | Path) -> dict:
+    """Read a JSON object; ``FileNotFoundError`` if missing, :class:`CorruptFileError` if not JSON."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist")
+    try:
+        obj = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise CorruptFileError(f"{path} is not valid JSON ({error})") from error
+    if not isinstance(obj, dict):
+        raise CorruptFileError(f"{path} should hold a JSON object, got {type(obj).__name__}")
+    return obj

@@ -1,0 +1,193 @@
+"""The contrastive likelihood l(s', a, o) (the paper's "Likelihood Model", L_likelihood).
+
+l is an MLP (paper: 3 hidden layers of 256, scalar output) over ``[s'_norm; x_n; r; onehot(a)]``
+plus a quadratic term in the residual r (see :class:`LikelihoodModel`); particle weights are
+``exp(l / lambda)`` (lambda is the filter's / planner's temperature). x is the observation for
+vector observations, and for images the latent ``z = E(s', a, o)`` of the frozen autoencoder,
+computed with the *same* s' that is being scored. So every image is scored the same way, whether it comes from the simulator or
+from the learned observation sampler (which decodes its latent to an image, see
+``world_model.py``): image -> frozen E with the hypothesised s' -> l.
+
+Training: InfoNCE over all B x B pairs of a batch ``{(s'_i, a_i, o_i)}``, logits
+``L[i, j] = l(s'_i, a_i, o_j)``. The paper normalises each row over observations j; its
+optimum is ``log Z(o | s', a) - log p(o) + c(s', a)`` with an arbitrary per-state offset c,
+which does not cancel in particle weights (they compare states for one o). ``directions="both"``
+(default) adds the column loss (normalising over states i for each o_j), whose optimum has a
+per-observation offset instead; together the only freedom left is one global constant, so
+``l(s'_1, a, o) - l(s'_2, a, o)`` approximates ``log Z(s'_1, a, o) - log Z(s'_2, a, o)``.
+The B x B logits cost one ``[B, H] + [B, H]`` broadcast for the first layer (its input splits
+into a state part and an observation part, see ``nets.ConditionedMLP``).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from voila.learning.autoencoder import ConvObservationAutoencoder
+from voila.learning.nets import ConditionedMLP, Normalizer
+
+
+class LikelihoodModel(nn.Module):
+    """l(s', a, o): ``[B, S], [B], [B, *obs_shape] -> [B]`` (unnormalised log-likelihood, float32).
+
+    ``l = MLP([s'_n; x_n; r; onehot(a)]) + sum_k q_k r_k^2`` with x = o (vectors) or z = E(s', a, o)
+    (images), and the residual ``r = (x - mu(s', a)) / sigma_r`` against the observation
+    sampler's noise-free output ``mu = f_Z(s', a, omega_Z = 0)``, sigma_r its robust (MAD)
+    spread on the training data. The residual is a preconditioning: a Gaussian around f_Z's
+    output (``q = -1/2``, the initial value) is representable exactly, so InfoNCE only has to
+    learn the corrections, and l is as sharp as the data's noise from the first step (an
+    MLP on raw normalised o must otherwise learn slopes of ~1/sigma from contrast alone).
+    ``residual=False`` gives the paper's plain MLP on ``[s'; a; o]``.
+    ``autoencoder`` (images) and ``f_Z`` are frozen references, not part of this module's state.
+    """
+
+    def __init__(self, state_dim: int, obs_dim: int, num_actions: int, width: int = 256, num_layers: int = 3,
+                 autoencoder: ConvObservationAutoencoder | None = None, residual: bool = True):
+        super().__init__()
+        self.state_dim, self.obs_dim, self.num_actions, self.residual = state_dim, obs_dim, num_actions, residual
+        self.state_norm = Normalizer(state_dim)
+        self.obs_norm = Normalizer(obs_dim)  # of o (vector) or of z = E(s', a, o) (images)
+        self.register_buffer("resid_std", torch.ones(obs_dim))  # sigma_r
+        in_dim = state_dim + obs_dim * (2 if residual else 1)
+        self.net = ConditionedMLP(in_dim, num_actions, 1, width, num_layers)
+        self.quad = nn.Parameter(torch.full((obs_dim,), -0.5 if residual else 0.0), requires_grad=residual)  # q
+        self.autoencoder = [autoencoder]  # lists: references kept out of this module's state_dict
+        self.f_Z = [None]
+
+    @property
+    def image(self) -> bool:
+        return self.autoencoder[0] is not None
+
+    def set_observation_sampler(self, f_z) -> None:
+        """The (frozen) distilled observation sampler whose output mu the residual is taken against."""
+        self.f_Z = [f_z]
+
+    @torch.no_grad()
+    def fit_residual_scale(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor, chunk: int = 8192) -> None:
+        """sigma_r = 1.4826 * median |x - mu(s', a)| per dimension (robust to the rare big errors)."""
+        r = torch.cat([x[i:i + chunk].to(torch.float32) - self.mu(s[i:i + chunk], a[i:i + chunk])
+                       for i in range(0, x.shape[0], chunk)])
+        mad = 1.4826 * (r - r.median(dim=0).values).abs().median(dim=0).values
+        self.resid_std.copy_(mad.clamp_min(1e-6 * self.obs_norm.std.max()))
+
+    def mu(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """f_Z(s', a, 0) in raw units: ``[B, S], [B] -> [B, X]`` float32 (no gradient)."""
+        f = self.f_Z[0]
+        if f is None:
+            raise RuntimeError("the residual likelihood needs its observation sampler: call set_observation_sampler(f_Z)")
+        with torch.no_grad():
+            zero = torch.zeros(s.shape[0], self.obs_dim, device=s.device)
+            return f.x_norm.inverse(f.forward_normalized(f.cond_norm(s.to(torch.float32)), a, zero))
+
+    def _weights(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        w = self.net.inp.weight
+        S, X = self.state_dim, self.obs_dim
+        return w[:, :S], w[:, S:S + X], (w[:, S + X:] if self.residual else None)
+
+    def _state_part(self, s_n: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        w_s, _, _ = self._weights()
+        return s_n.to(w_s.dtype) @ w_s.T + self.net.inp.bias + self.net.action(a)
+
+    def _obs_part(self, x_n: torch.Tensor) -> torch.Tensor:
+        _, w_o, _ = self._weights()
+        return x_n.to(w_o.dtype) @ w_o.T
+
+    def _head(self, h: torch.Tensor, r: torch.Tensor | None) -> torch.Tensor:
+        """MLP after the first pre-activation, plus the quadratic residual term: ``[..., H] -> [...]``."""
+        if r is None:
+            return self.net.rest(h)[..., 0].to(torch.float32)
+        _, _, w_r = self._weights()
+        h = h + r.to(w_r.dtype) @ w_r.T
+        return self.net.rest(h)[..., 0].to(torch.float32) + (r.to(torch.float32) ** 2) @ self.quad.to(torch.float32)
+
+    def _latents(self, s_n: torch.Tensor, a: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
+        ae = self.autoencoder[0]
+        if o.stride(0) == 0:  # one image expanded over many particles: its conv features once
+            feats = ae.encode_features(o[:1]).expand(o.shape[0], -1)
+        else:
+            feats = ae.encode_features(o)
+        return ae.encode_from_features(feats, s_n, a).to(torch.float32)
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
+        """l(s'_i, a_i, o_i) for each row: ``-> [B]`` float32."""
+        s_n = self.state_norm(s.to(torch.float32))
+        x = self._latents(s_n, a, o) if self.image else o.to(torch.float32)
+        h = self._state_part(s_n, a) + self._obs_part(self.obs_norm(x))
+        r = (x - self.mu(s, a)) / self.resid_std if self.residual else None
+        return self._head(h, r)
+
+    def pair_logits(self, s: torch.Tensor, a: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
+        """``L[i, j] = l(s'_i, a_i, o_j)`` for all pairs: ``-> [B, B]`` float32."""
+        s_n = self.state_norm(s.to(torch.float32))
+        B = s.shape[0]
+        hs = self._state_part(s_n, a)  # [B, H]
+        if self.image:
+            ae = self.autoencoder[0]
+            with torch.no_grad():
+                feats = ae.encode_features(o)  # [B, F], once per image
+                # z_ij = E(s'_i, a_i, o_j): the encoder's first layer splits the same way
+                w = ae.head.inp.weight
+                nf = feats.shape[1]
+                hf = feats @ w[:, :nf].T  # [B, H_e]
+                he = s_n.to(w.dtype) @ w[:, nf:].T + ae.head.inp.bias + ae.head.action(a)
+                x = ae.head.rest(he[:, None, :] + hf[None, :, :]).to(torch.float32)  # [B, B, X]
+            h = hs[:, None, :] + self._obs_part(self.obs_norm(x))
+        else:
+            x = o.to(torch.float32)[None, :, :].expand(B, B, -1)  # x_ij = o_j
+            h = hs[:, None, :] + self._obs_part(self.obs_norm(o.to(torch.float32)))[None, :, :]
+        r = (x - self.mu(s, a)[:, None, :]) / self.resid_std if self.residual else None
+        return self._head(h, r)
+
+    def config(self) -> dict:
+        return {"state_dim": self.state_dim, "obs_dim": self.obs_dim, "num_actions": self.num_actions,
+                "width": self.net.width, "num_layers": self.net.num_layers, "residual": self.residual}
+
+
+@torch.no_grad()
+def neighbour_table(x: torch.Tensor, k: int, chunk: int = 4096) -> torch.Tensor:
+    """Indices of the ``k`` nearest other rows of each row of ``x [N, D]`` (Euclidean): ``-> [N, k]``."""
+    n = x.shape[0]
+    k = min(k, n - 1)
+    out = torch.empty(n, k, dtype=torch.int64)
+    for i in range(0, n, chunk):
+        d = torch.cdist(x[i : i + chunk], x)
+        d[torch.arange(d.shape[0]), torch.arange(i, i + d.shape[0])] = float("inf")
+        out[i : i + chunk] = d.topk(k, dim=1, largest=False).indices
+    return out
+
+
+def grouped_batch(idx: torch.Tensor, neighbours: torch.Tensor, group: int, generator: torch.Generator) -> torch.Tensor:
+    """Turn a random batch ``idx [B]`` into B / group anchors, each followed by group - 1 of its neighbours.
+
+    The B x B InfoNCE then sees hard (nearby) negatives beside random ones. Normalising over
+    states (``directions="states"`` / ``"both"``) keeps its optimum at log Z(o | s', a) up to a
+    per-observation constant whatever the batch's states, because each o_j was drawn from its
+    own s'_j given the batch; only the observation direction's offset depends on the batch.
+    """
+    if group <= 1:
+        return idx
+    B = idx.shape[0]
+    anchors = idx[: max(1, B // group)]
+    k = neighbours.shape[1]
+    pick = torch.randint(k, (anchors.shape[0], group - 1), generator=generator, device=idx.device)
+    near = neighbours[anchors[:, None], pick]  # [A, group - 1]
+    out = torch.cat([anchors[:, None], near], dim=1).reshape(-1)
+    return torch.cat([out, idx[out.shape[0] :]])[:B]
+
+
+def info_nce(logits: torch.Tensor, directions: str = "both") -> torch.Tensor:
+    """InfoNCE over a ``[B, B]`` logit matrix whose diagonal holds the positive pairs.
+
+    ``"observations"``: the paper's L_likelihood, each row (s'_i, a_i) normalised over o_j;
+    ``"states"``: each column o_j normalised over (s'_i, a_i); ``"both"``: their mean.
+    """
+    target = torch.arange(logits.shape[0], device=logits.device)
+    if directions == "observations":
+        return F.cross_entropy(logits, target)
+    if directions == "states":
+        return F.cross_entropy(logits.T, target)
+    if directions == "both":
+        return 0.5 * (F.cross_entropy(logits, target) + F.cross_entropy(logits.T, target))
+    raise ValueError(f"directions must be 'observations', 'states' or 'both', got {directions!r}")

@@ -1,0 +1,105 @@
+"""Building blocks shared by the learned components: normalisers, conditioned MLPs, time embedding.
+
+Conditioning on a discrete action: the paper feeds actions one-hot. A linear layer applied to
+``[x; onehot(a)]`` equals ``W_x x + W_a[a]``, so :class:`ConditionedMLP` stores ``W_a`` as an
+embedding table and adds the looked-up row: the same function as one-hot input, without
+building a ``[B, num_actions]`` one-hot tensor per call. The same split lets the likelihood
+evaluate all B x B pairs with one ``[B, H]`` + ``[B, H]`` broadcast instead of B^2 first-layer
+matmuls (see ``likelihood.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+class Normalizer(nn.Module):
+    """x -> (x - mean) / std with dataset statistics kept as buffers (saved in the checkpoint).
+
+    ``mean``, ``std``: ``[D]``. A dimension with (near) zero spread gets std 1 (no blow-up).
+    """
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    @torch.no_grad()
+    def fit(self, x: torch.Tensor) -> Normalizer:
+        """Set mean and std from data ``[N, D]`` (float32 statistics)."""
+        x = x.reshape(x.shape[0], -1).to(torch.float32)
+        self.mean.copy_(x.mean(0))
+        std = x.std(0)
+        self.std.copy_(torch.where(std > 1e-8, std, torch.ones_like(std)))
+        return self
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+    def inverse(self, y: torch.Tensor) -> torch.Tensor:
+        return y * self.std + self.mean
+
+
+def sinusoidal_embedding(tau: torch.Tensor, dim: int, max_period: float = 1000.0) -> torch.Tensor:
+    """Fourier features of the diffusion time tau in [0, 1]: ``[B] -> [B, dim]`` (dim even).
+
+    Frequencies are geometric from 1 to ``max_period`` (as in DDPM / diffusers' timestep
+    embedding, with tau scaled by 1000 so that tau in [0, 1] spans the usual range).
+    """
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, device=tau.device, dtype=torch.float32) / half)
+    angles = (1000.0 * tau.to(torch.float32))[:, None] * freqs[None] / 1.0
+    return torch.cat([torch.sin(angles), torch.cos(angles)], dim=1)
+
+
+class ConditionedMLP(nn.Module):
+    """An MLP over ``[x; onehot(a)]``: ``x [B, in_dim], a [B] -> [B, out_dim]``.
+
+    ``num_layers`` hidden layers of ``width`` with SiLU (the paper's "n hidden layers of width w").
+    The first layer is split: ``h1 = W_x x + W_a[a] + b`` (== Linear on ``[x; onehot(a)]``).
+    ``first(x, a)`` exposes the pre-activation of the first layer and ``rest(h1)`` the remainder,
+    so that callers can broadcast the first layer over pairs.
+    """
+
+    def __init__(self, in_dim: int, num_actions: int, out_dim: int, width: int, num_layers: int, zero_last: bool = False):
+        super().__init__()
+        if num_layers < 1:
+            raise ValueError(f"an MLP needs at least one hidden layer, got {num_layers}")
+        self.in_dim, self.num_actions, self.out_dim = in_dim, num_actions, out_dim
+        self.width, self.num_layers = width, num_layers
+        self.inp = nn.Linear(in_dim, width)
+        self.action = nn.Embedding(num_actions, width)
+        nn.init.normal_(self.action.weight, std=1.0 / math.sqrt(in_dim + 1))
+        layers: list[nn.Module] = []
+        for _ in range(num_layers - 1):
+            layers += [nn.SiLU(), nn.Linear(width, width)]
+        layers += [nn.SiLU(), nn.Linear(width, out_dim)]
+        self.body = nn.Sequential(*layers)
+        if zero_last:
+            nn.init.zeros_(self.body[-1].weight)
+            nn.init.zeros_(self.body[-1].bias)
+
+    def first(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """Pre-activation of the first hidden layer: ``[B, in_dim], [B] -> [B, width]``."""
+        return self.inp(x) + self.action(a)
+
+    def rest(self, h: torch.Tensor) -> torch.Tensor:
+        """The layers after the first pre-activation: ``[..., width] -> [..., out_dim]``.
+
+        The output layer may be kept in float32 while the others run in bfloat16 (see
+        ``world_model._cast_nets``): its input is cast to its dtype, so the output keeps ~7 digits.
+        """
+        for layer in self.body[:-1]:
+            h = layer(h)
+        last = self.body[-1]
+        return last(h.to(last.weight.dtype))
+
+    def forward(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return self.rest(self.first(x, a))
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

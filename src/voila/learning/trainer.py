@@ -1,0 +1,165 @@
+"""One resumable training loop for every component: AdamW, warm-up + cosine LR, tqdm, JSONL log.
+
+State on disk for a component ``NAME`` in the model directory:
+- ``checkpoints/NAME.ckpt.safetensors``: weights, optimiser moments, step and elapsed seconds,
+  written atomically at least every ``checkpoint_every_s`` seconds; resumed from if present;
+- ``logs/NAME.jsonl``: one row per ``log_every`` steps (step, loss, lr, elapsed_s); on resume the
+  rows after the checkpoint's step are dropped so the log matches the weights;
+- ``NAME.safetensors`` + ``NAME.json``: the finished weights and the module's config; a finished
+  component is not retrained.
+Batches are drawn with a generator seeded by (seed, step), so a resumed run draws the same
+batches as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from voila.learning.config import ComponentConfig
+from voila.learning.io import read_json, read_tensors, write_json, write_tensors
+
+
+def lr_at(step: int, cfg: ComponentConfig) -> float:
+    """Linear warm-up to ``cfg.lr`` then cosine decay to ``cfg.lr / 20`` at ``cfg.steps``."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    p = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, p))))
+
+
+def _optimizer_tensors(opt: torch.optim.Optimizer, params: list[nn.Parameter]) -> dict[str, torch.Tensor]:
+    out = {}
+    for i, p in enumerate(params):
+        for k, v in opt.state.get(p, {}).items():
+            out[f"opt.{i}.{k}"] = v if isinstance(v, torch.Tensor) else torch.tensor(v)
+    return out
+
+
+def _load_optimizer(opt: torch.optim.Optimizer, params: list[nn.Parameter], tensors: dict[str, torch.Tensor]) -> None:
+    for key, v in tensors.items():
+        if key.startswith("opt."):
+            _, i, k = key.split(".", 2)
+            opt.state[params[int(i)]][k] = v
+
+
+def component_done(directory: Path, name: str) -> bool:
+    return (directory / f"{name}.safetensors").is_file() and (directory / f"{name}.json").is_file()
+
+
+def save_component(directory: Path, name: str, module: nn.Module, meta: dict) -> None:
+    """Finished weights (safetensors) then their config (JSON), both atomic."""
+    write_tensors(directory / f"{name}.safetensors", module.state_dict(), metadata=meta)
+    write_json(directory / f"{name}.json", meta)
+
+
+def load_component(directory: Path, name: str, module: nn.Module, device="cpu") -> dict:
+    """Load ``NAME.safetensors`` into ``module`` (strict) and return ``NAME.json``."""
+    meta = read_json(directory / f"{name}.json")
+    tensors, _ = read_tensors(directory / f"{name}.safetensors", device=device)
+    expected = module.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    if missing:
+        raise ValueError(f"{directory / name}.safetensors lacks {missing[:5]}")
+    for k, v in expected.items():
+        if tuple(tensors[k].shape) != tuple(v.shape):
+            raise ValueError(f"{directory / name}.safetensors: {k} has shape {list(tensors[k].shape)}, "
+                             f"the config {name}.json implies {list(v.shape)}")
+        if tensors[k].is_floating_point() and not bool(torch.isfinite(tensors[k]).all()):
+            raise ValueError(f"{directory / name}.safetensors: {k} contains NaN or infinite values")
+    module.load_state_dict({k: tensors[k] for k in expected})
+    return meta
+
+
+def fit(
+    name: str,
+    module: nn.Module,
+    loss_fn: Callable[[torch.Tensor, torch.Generator], torch.Tensor],
+    num_rows: int,
+    cfg: ComponentConfig,
+    directory: Path,
+    seed: int = 0,
+    checkpoint_every_s: float = 30.0,
+    log_every: int = 50,
+    meta: dict | None = None,
+    params: list[nn.Parameter] | None = None,
+) -> dict:
+    """Train ``module`` by minimising ``loss_fn(batch_index [B], generator)``; returns a summary.
+
+    ``params``: the trainable parameters (default: all of ``module``'s that require grad).
+    Saves ``NAME.safetensors`` / ``NAME.json`` (with ``meta``) at the end.
+    """
+    directory = Path(directory)
+    ckpt = directory / "checkpoints" / f"{name}.ckpt.safetensors"
+    log_path = directory / "logs" / f"{name}.jsonl"
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    params = params if params is not None else [p for p in module.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    start, elapsed_before = 0, 0.0
+    if ckpt.is_file():
+        tensors, info = read_tensors(ckpt)
+        module.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
+        _load_optimizer(opt, params, tensors)
+        start, elapsed_before = int(info["step"]), float(info["elapsed_s"])
+        rows = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()] if log_path.exists() else []
+        log_path.write_text("".join(json.dumps(r) + "\n" for r in rows if r["step"] <= start))
+        print(f"{name}: resuming from step {start} ({elapsed_before:.1f} s so far)")
+    elif log_path.exists():
+        log_path.unlink()
+
+    def save_checkpoint(step: int, elapsed: float) -> None:
+        tensors = {f"model.{k}": v for k, v in module.state_dict().items()}
+        tensors.update(_optimizer_tensors(opt, params))
+        write_tensors(ckpt, tensors, metadata={"step": step, "elapsed_s": elapsed, "component": name})
+
+    module.train()
+    device = next(module.parameters()).device
+    g = torch.Generator(device=device)
+    t0 = time.perf_counter()
+    last_ckpt = t0
+    running = None
+    bar = tqdm(total=cfg.steps, initial=start, desc=name, dynamic_ncols=True, mininterval=1.0)
+    with log_path.open("a") as log:
+        for step in range(start, cfg.steps):
+            g.manual_seed(seed * 1_000_003 + step)
+            for group in opt.param_groups:
+                group["lr"] = lr_at(step, cfg)
+            idx = torch.randint(num_rows, (cfg.batch_size,), generator=g, device=device)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp):
+                loss = loss_fn(idx, g)
+            loss = loss.float()
+            if not bool(torch.isfinite(loss)):
+                raise FloatingPointError(f"{name}: loss is {float(loss)} at step {step}; lower the learning rate")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+            opt.step()
+            value = float(loss)
+            running = value if running is None else 0.98 * running + 0.02 * value
+            bar.update(1)
+            elapsed = elapsed_before + time.perf_counter() - t0
+            if step % log_every == 0 or step == cfg.steps - 1:
+                log.write(json.dumps({"step": step + 1, "loss": value, "loss_ema": running,
+                                      "lr": lr_at(step, cfg), "elapsed_s": round(elapsed, 3)}) + "\n")
+                log.flush()
+                bar.set_postfix(loss=f"{running:.4g}")
+            if time.perf_counter() - last_ckpt > checkpoint_every_s and step < cfg.steps - 1:
+                save_checkpoint(step + 1, elapsed)
+                last_ckpt = time.perf_counter()
+    bar.close()
+    module.eval()
+    elapsed = elapsed_before + time.perf_counter() - t0
+    summary = {"component": name, "steps": cfg.steps, "train_time_s": round(elapsed, 3),
+               "final_loss_ema": running}
+    save_component(directory, name, module, {**(meta or {}), "training": summary})
+    if ckpt.exists():
+        ckpt.unlink()
+    return summary

@@ -1,0 +1,165 @@
+"""``voila train``: every component of the learned world model, in order, resumable.
+
+Order: transition diffusion (v_T) -> ODE targets -> f_T; [image problems: autoencoder E, D,
+frozen]; observation diffusion (v_Z, on o or z) -> ODE targets -> f_Z; likelihood l.
+A finished component is skipped on a rerun; an interrupted one resumes from its last
+checkpoint (see ``trainer.py``); ODE targets are cached in ``checkpoints/``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from voila.learning.config import TrainConfig
+from voila.learning.data import Dataset
+from voila.learning.distill import ode_targets
+from voila.learning.io import read_json, read_tensors, write_json, write_tensors
+from voila.learning.likelihood import grouped_batch, info_nce, neighbour_table
+from voila.learning.trainer import component_done, fit, load_component
+from voila.learning.world_model import MODEL_FORMAT, MODEL_VERSION, build_components
+
+
+def model_meta(data: Dataset, cfg: TrainConfig, data_dir: str | None) -> dict:
+    return {
+        "format": MODEL_FORMAT,
+        "version": MODEL_VERSION,
+        "problem": data.header["problem"],
+        "state_dim": data.state_dim,
+        "obs_shape": list(data.obs_shape),
+        "obs_dtype": "uint8" if data.is_image else "float32",
+        "num_actions": data.num_actions,
+        "image": data.is_image,
+        "parameterisation": {"transition": "s' = s + f_T(s, a, omega_T)", "observation": "o = f_Z(s', a, omega_Z)"
+                             if not data.is_image else "o = D(s', a, f_Z(s', a, omega_Z))"},
+        "train_config": cfg.to_dict(),
+        "dataset_header": data.header,
+        "dataset_dir": str(Path(data_dir).resolve()) if data_dir else None,
+    }
+
+
+def _distill_targets(directory: Path, name: str, teacher, c, a, cfg: TrainConfig, seed: int):
+    """ODE targets ``(c_rep, a_rep, omega, x_hat_n)``, cached in ``checkpoints/NAME.targets.safetensors``."""
+    path = directory / "checkpoints" / f"{name}.targets.safetensors"
+    k = cfg.distill_targets_per_row
+    c_rep, a_rep = c.repeat(k, 1), a.repeat(k)
+    if path.is_file():
+        t, info = read_tensors(path)
+        if info.get("ode_steps") == cfg.distill_ode_steps and t["omega"].shape[0] == c_rep.shape[0]:
+            return c_rep, a_rep, t["omega"], t["x_hat"], float(info["time_s"])
+    t0 = time.perf_counter()
+    g = torch.Generator().manual_seed(seed + 17)
+    with tqdm(total=c_rep.shape[0], desc=f"{name} ODE targets ({cfg.distill_ode_steps} steps)",
+              dynamic_ncols=True, mininterval=1.0) as bar:
+        omega, x_hat = ode_targets(teacher.eval(), c_rep, a_rep, cfg.distill_ode_steps, g,
+                                   cfg.distill_target_batch, amp=False, progress=bar)
+    elapsed = time.perf_counter() - t0
+    write_tensors(path, {"omega": omega, "x_hat": x_hat}, {"ode_steps": cfg.distill_ode_steps, "time_s": elapsed})
+    return c_rep, a_rep, omega, x_hat, elapsed
+
+
+def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, data_dir: str | None = None) -> dict:
+    """Train (or resume) every component into ``directory``; returns the timing summary.
+
+    ``data`` is the whole dataset; ``cfg.holdout_fraction`` of its episodes are held out (the
+    split is reproducible from ``cfg.seed``) and never trained on.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    meta = model_meta(data, cfg, data_dir)
+    if (directory / "model.json").is_file():
+        old = read_json(directory / "model.json")
+        if old.get("train_config") != meta["train_config"] or old.get("dataset_header") != meta["dataset_header"]:
+            raise ValueError(f"{directory} holds a model trained with another config or dataset; "
+                             "use a new --out directory (or delete this one)")
+    write_json(directory / "model.json", meta)
+    train, _ = data.split(cfg.holdout_fraction, cfg.seed)
+    torch.manual_seed(cfg.seed)
+    comps = build_components(meta, cfg)
+    times: dict[str, float] = {}
+    common = {"directory": directory, "seed": cfg.seed, "checkpoint_every_s": cfg.checkpoint_every_s,
+              "log_every": cfg.log_every}
+
+    def run(name, module, loss_fn, num_rows, ccfg, params=None):
+        if component_done(directory, name):
+            info = load_component(directory, name, module)
+            times[name] = float(info.get("training", {}).get("train_time_s", 0.0))
+            print(f"{name}: already trained ({times[name]:.1f} s), skipped")
+            module.eval()
+            return
+        summary = fit(name, module, loss_fn, num_rows, ccfg, meta={"module": module.config()}, params=params, **common)
+        times[name] = summary["train_time_s"]
+
+    s, a, s2 = train.states, train.actions, train.next_states
+    N = len(train)
+
+    # --- transitions: x = delta = s' - s, condition c = s ---------------------------------
+    delta = s2 - s
+    td = comps["transition_diffusion"]
+    if not component_done(directory, "transition_diffusion"):
+        td.fit_normalizers(s, delta)
+    run("transition_diffusion", td, lambda i, g: td.loss(s[i], a[i], delta[i], g), N, cfg.transition_diffusion)
+    _distill(directory, "transition_distilled", td, comps["transition_distilled"], s, a, cfg, run, times)
+
+    # --- observations: x = o (flattened) or z = E(s', a, o), condition c = s' -------------
+    if data.is_image:
+        ae = comps["autoencoder"]
+        o_img = train.observations
+        if not component_done(directory, "autoencoder"):
+            ae.state_norm.fit(s2)
+        run("autoencoder", ae, lambda i, g: ae.loss(s2[i], a[i], o_img[i]), N, cfg.autoencoder)
+        ae.requires_grad_(False).eval()
+        with torch.no_grad():
+            x_obs = torch.cat([ae.encode(s2[i:i + 4096], a[i:i + 4096], o_img[i:i + 4096]) for i in range(0, N, 4096)])
+        lik_obs = o_img
+    else:
+        x_obs = train.observations.reshape(N, -1).to(torch.float32)
+        lik_obs = x_obs
+    od = comps["observation_diffusion"]
+    if not component_done(directory, "observation_diffusion"):
+        od.fit_normalizers(s2, x_obs)
+    run("observation_diffusion", od, lambda i, g: od.loss(s2[i], a[i], x_obs[i], g), N, cfg.observation_diffusion)
+    _distill(directory, "observation_distilled", od, comps["observation_distilled"], s2, a, cfg, run, times)
+
+    # --- likelihood l(s', a, o): InfoNCE over B x B pairs ----------------------------------
+    lik = comps["likelihood"]
+    comps["observation_distilled"].requires_grad_(False).eval()
+    if not component_done(directory, "likelihood"):
+        lik.state_norm.fit(s2)
+        lik.obs_norm.fit(x_obs)
+        if lik.residual:
+            lik.fit_residual_scale(s2, a, x_obs)
+    params = list(lik.net.parameters()) + ([lik.quad] if lik.residual else [])
+    nbrs = None
+    if cfg.likelihood_group > 1 and not component_done(directory, "likelihood"):
+        nbrs = neighbour_table(lik.state_norm(s2), cfg.likelihood_neighbours)
+
+    def lik_loss(i, g):
+        i = grouped_batch(i, nbrs, cfg.likelihood_group, g) if nbrs is not None else i
+        return info_nce(lik.pair_logits(s2[i], a[i], lik_obs[i]), cfg.likelihood_directions)
+
+    run("likelihood", lik, lik_loss, N, cfg.likelihood, params=params)
+
+    summary = {"profile": cfg.profile, "components_s": times, "total_train_time_s": round(sum(times.values()), 3),
+               "num_train_rows": N, "torch_threads": torch.get_num_threads()}
+    write_json(directory / "training_summary.json", summary)
+    return summary
+
+
+def _distill(directory, name, teacher, student, c, a, cfg, run, times):
+    """Targets from the teacher's ODE sampler, then fit the one-step student (L_dist)."""
+    target_time = 0.0
+    if not component_done(directory, name):
+        student.copy_normalizers(teacher)
+        c_rep, a_rep, omega, x_hat, target_time = _distill_targets(directory, name, teacher, c, a, cfg, cfg.seed)
+        c_n = teacher.cond_norm(c_rep)
+        loss_fn = lambda i, g: ((student.forward_normalized(c_n[i], a_rep[i], omega[i]) - x_hat[i]) ** 2).mean()  # noqa: E731
+        num_rows = c_rep.shape[0]
+    else:
+        loss_fn, num_rows = None, 0
+    ccfg = cfg.transition_distilled if name == "transition_distilled" else cfg.observation_distilled
+    run(name, student, loss_fn, num_rows, ccfg)
+    times[name + "_targets"] = round(target_time, 3)

@@ -1,0 +1,218 @@
+"""The learned world model (f_T, f_Z, l) behind :class:`voila.pomdp.WorldModel`, and its files.
+
+Parameterisation (all learned in normalised units, de-normalised in float32 or wider):
+- transitions: ``s' = s + delta``, ``delta = f_T(s, a, omega_T)``, omega_T ~ N(0, I_S); the
+  residual is added in the input states' dtype (float32 or float64), never in bfloat16;
+- observations: ``o = f_Z(s', a, omega_Z)`` for vector observations; for images
+  ``z = f_Z(s', a, omega_Z)``, ``o = D(s', a, z)`` returned as uint8 like the simulator's
+  images, so planner-sampled and real images are scored by the same path (see ``likelihood.py``);
+- likelihood: ``log_likelihood = l(s', a, o)``; particle weights ``exp(l / lambda)``.
+
+A model directory holds ``model.json`` (dimensions, problem, training config, dataset header)
+and one ``NAME.safetensors`` + ``NAME.json`` per component (``transition_diffusion``,
+``transition_distilled``, ``observation_diffusion``, ``observation_distilled``, ``likelihood``,
+``autoencoder`` for images). :func:`load_world_model` rebuilds the modules from the JSON and
+loads the weights strictly (shapes and finiteness checked).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from voila.learning.autoencoder import ConvObservationAutoencoder, from_chw
+from voila.learning.diffusion import DiffusionSampler
+from voila.learning.distill import DistilledSampler
+from voila.learning.io import CorruptFileError, read_json
+from voila.learning.likelihood import LikelihoodModel
+from voila.learning.trainer import component_done, load_component
+from voila.pomdp import WorldModel, check_actions, check_observations, check_states
+
+MODEL_FORMAT = "voila-learned-world-model"
+MODEL_VERSION = 1
+COMPONENTS = ("transition_diffusion", "transition_distilled", "observation_diffusion", "observation_distilled",
+              "likelihood")
+
+
+def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
+    """Fresh (untrained) modules for a model description ``meta`` and a :class:`TrainConfig` ``cfg``."""
+    S, A = int(meta["state_dim"]), int(meta["num_actions"])
+    obs_shape = tuple(meta["obs_shape"])
+    image = bool(meta["image"])
+    x_o = cfg.latent_dim if image else int(math.prod(obs_shape))
+    c = {}
+    td, tf = cfg.transition_diffusion, cfg.transition_distilled
+    od, of, lc, ac = cfg.observation_diffusion, cfg.observation_distilled, cfg.likelihood, cfg.autoencoder
+    c["transition_diffusion"] = DiffusionSampler(S, S, A, td.width, td.num_layers, cfg.time_dim)
+    c["transition_distilled"] = DistilledSampler(S, S, A, tf.width, tf.num_layers)
+    ae = None
+    if image:
+        ae = ConvObservationAutoencoder(obs_shape, S, A, cfg.latent_dim, ac.width, ac.num_layers)
+        c["autoencoder"] = ae
+    c["observation_diffusion"] = DiffusionSampler(S, x_o, A, od.width, od.num_layers, cfg.time_dim)
+    c["observation_distilled"] = DistilledSampler(S, x_o, A, of.width, of.num_layers)
+    c["likelihood"] = LikelihoodModel(S, x_o, A, lc.width, lc.num_layers, autoencoder=ae,
+                                      residual=cfg.likelihood_residual)
+    c["likelihood"].set_observation_sampler(c["observation_distilled"])
+    return c
+
+
+def _cast_nets(components: dict[str, nn.Module], dtype: torch.dtype) -> None:
+    """Put the MLP / conv weights in ``dtype``; normalisers and each MLP's output layer stay float32.
+
+    bfloat16 keeps ~3 significant digits; in float32 output layers the sampled residuals and
+    observations keep float32 resolution of their last affine map (a 2 m distance in bfloat16
+    would be rounded to ~0.008 m, near the 0.01 m observation noise of FloorPositioning).
+    """
+    for m in components.values():
+        for name in ("denoiser", "net"):
+            if hasattr(m, name):
+                mlp = getattr(m, name)
+                mlp.to(dtype)
+                mlp.body[-1].to(torch.float32)
+        if isinstance(m, ConvObservationAutoencoder):
+            for part in (m.conv, m.head, m.dec_mlp, m.deconv):
+                part.to(dtype)
+
+
+class LearnedWorldModel(WorldModel):
+    """f_T, f_Z and l as a :class:`~voila.pomdp.WorldModel` (batched, on one device, float32 or bfloat16).
+
+    ``sampler="distilled"`` (default) uses the one-step generators; ``"diffusion"`` the DDIM
+    samplers with ``ode_steps`` steps (for assessment and benchmarks; needs the diffusion
+    weights, loaded unless ``load_world_model(..., diffusion=False)``). Noise omega is drawn
+    with ``generator`` (on the model's device). All nets run under ``torch.inference_mode``;
+    returned tensors are ordinary tensors (safe to modify in place).
+    """
+
+    def __init__(self, components: dict[str, nn.Module], meta: dict, device: torch.device, dtype: torch.dtype,
+                 sampler: str = "distilled", ode_steps: int = 25):
+        if sampler not in ("distilled", "diffusion"):
+            raise ValueError(f"sampler must be 'distilled' or 'diffusion', got {sampler!r}")
+        if sampler == "diffusion" and "transition_diffusion" not in components:
+            raise ValueError("the diffusion sampler needs the diffusion weights: load_world_model(..., diffusion=True)")
+        self.components = components
+        self.meta = meta
+        self.state_dim = int(meta["state_dim"])
+        self.obs_shape = tuple(meta["obs_shape"])
+        self.num_actions = int(meta["num_actions"])
+        self.image = bool(meta["image"])
+        self.device, self.dtype = device, dtype
+        self.sampler, self.ode_steps = sampler, int(ode_steps)
+        self.f_T = components["transition_distilled"]
+        self.f_Z = components["observation_distilled"]
+        self.l = components["likelihood"]
+        self.autoencoder = components.get("autoencoder")
+
+    def with_sampler(self, sampler: str, ode_steps: int | None = None) -> LearnedWorldModel:
+        """The same weights with another sampler (``"distilled"`` or ``"diffusion"``)."""
+        return LearnedWorldModel(self.components, self.meta, self.device, self.dtype, sampler,
+                                 self.ode_steps if ode_steps is None else ode_steps)
+
+    def _noise(self, n: int, dim: int, generator: torch.Generator | None) -> torch.Tensor:
+        return torch.randn(n, dim, generator=generator, device=self.device)
+
+    def _sample(self, kind: str, c: torch.Tensor, a: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
+        """Normalised sample of the ``kind`` ("transition"/"observation") sampler: ``-> [B, D]`` (inference tensor)."""
+        with torch.inference_mode():
+            if self.sampler == "distilled":
+                f = self.components[f"{kind}_distilled"]
+                return f.forward_normalized(f.cond_norm(c.to(torch.float32)), a, omega)
+            d = self.components[f"{kind}_diffusion"]
+            return d.sample_normalized(d.cond_norm(c.to(torch.float32)), a, omega, self.ode_steps)
+
+    def sample_next_states(self, states: torch.Tensor, actions: torch.Tensor,
+                           generator: torch.Generator | None = None) -> torch.Tensor:
+        """s' = s + f_T(s, a, omega_T): ``[B, S], [B] -> [B, S]`` in the states' dtype."""
+        check_states(states, self.state_dim)
+        check_actions(actions, self.num_actions, states.shape[0])
+        omega = self._noise(states.shape[0], self.state_dim, generator)
+        delta_n = self._sample("transition", states, actions, omega)
+        delta = self.f_T.x_norm.inverse(delta_n)  # float32, outside inference mode -> ordinary tensor
+        return states + delta.to(states.dtype)
+
+    def sample_latent_observations(self, next_states: torch.Tensor, actions: torch.Tensor,
+                                   generator: torch.Generator | None = None) -> torch.Tensor:
+        """f_Z's output in raw units: ``[B, S], [B] -> [B, D_o]`` (o flattened, or the image latent z)."""
+        omega = self._noise(next_states.shape[0], self.f_Z.x_dim, generator)
+        return self.f_Z.x_norm.inverse(self._sample("observation", next_states, actions, omega))
+
+    def sample_observations(self, next_states: torch.Tensor, actions: torch.Tensor,
+                            generator: torch.Generator | None = None) -> torch.Tensor:
+        """o ~ f_Z(s', a, omega_Z): ``[B, S], [B] -> [B, *obs_shape]`` (float32, or uint8 images via D)."""
+        check_states(next_states, self.state_dim, "next_states")
+        check_actions(actions, self.num_actions, next_states.shape[0])
+        x = self.sample_latent_observations(next_states, actions, generator)
+        if not self.image:
+            return x.reshape(-1, *self.obs_shape)
+        with torch.inference_mode():
+            img = from_chw(self.autoencoder.decode(next_states, actions, x), self.obs_shape)
+        return img.clone()
+
+    def log_likelihood(self, next_states: torch.Tensor, actions: torch.Tensor,
+                       observations: torch.Tensor) -> torch.Tensor:
+        """l(s', a, o): ``[B, S], [B], [B, *obs_shape] -> [B]`` float32 (unnormalised log-likelihood)."""
+        check_states(next_states, self.state_dim, "next_states")
+        check_actions(actions, self.num_actions, next_states.shape[0])
+        check_observations(observations, self.obs_shape, next_states.shape[0])
+        if self.image and observations.dtype != torch.uint8:
+            raise TypeError(f"this model's observations are uint8 images, got dtype {observations.dtype}")
+        obs = observations if self.image else observations.reshape(observations.shape[0], -1)
+        with torch.inference_mode():
+            out = self.l(next_states, actions, obs)
+        return out.clone()
+
+    def __repr__(self) -> str:
+        return (f"LearnedWorldModel(problem={self.meta.get('problem')!r}, state_dim={self.state_dim}, "
+                f"obs_shape={self.obs_shape}, num_actions={self.num_actions}, sampler={self.sampler!r}, "
+                f"device={self.device}, dtype={self.dtype})")
+
+
+def read_model_meta(directory: str | Path) -> dict:
+    """``model.json`` of a model directory, checked."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"{directory} is not a model directory; train one with `voila train`")
+    meta = read_json(directory / "model.json")
+    if meta.get("format") != MODEL_FORMAT:
+        raise CorruptFileError(f"{directory}/model.json is not a {MODEL_FORMAT} description")
+    if meta.get("version") != MODEL_VERSION:
+        raise CorruptFileError(f"{directory}/model.json has version {meta.get('version')}, expected {MODEL_VERSION}")
+    return meta
+
+
+def load_world_model(directory: str | Path, device: str | torch.device = "cpu", dtype: str | torch.dtype = "float32",
+                     diffusion: bool = False, sampler: str = "distilled", ode_steps: int = 25) -> LearnedWorldModel:
+    """The learned :class:`LearnedWorldModel` in ``directory`` (written by ``voila train``).
+
+    ``dtype``: ``"float32"`` or ``"bfloat16"`` (network weights and matmuls in bfloat16; inputs
+    are normalised and outputs de-normalised and added in float32). ``diffusion``: also load the
+    diffusion samplers (needed for ``sampler="diffusion"``).
+    """
+    from voila.learning.config import TrainConfig
+
+    directory = Path(directory)
+    meta = read_model_meta(directory)
+    dtype = {"float32": torch.float32, "bfloat16": torch.bfloat16}.get(dtype, dtype) if isinstance(dtype, str) else dtype
+    if dtype not in (torch.float32, torch.bfloat16):
+        raise ValueError(f"dtype must be float32 or bfloat16, got {dtype}")
+    device = torch.device(device)
+    cfg = TrainConfig.from_dict(meta["train_config"])
+    components = build_components(meta, cfg)
+    diffusion = diffusion or sampler == "diffusion"
+    wanted = [n for n in components if diffusion or not n.endswith("_diffusion")]
+    for name in wanted:
+        if not component_done(directory, name):
+            raise FileNotFoundError(f"{directory} lacks the trained component {name!r} "
+                                    f"(is training finished? rerun `voila train` to resume)")
+        load_component(directory, name, components[name])
+    components = {n: components[n].to(device).eval().requires_grad_(False) for n in wanted}
+    if "likelihood" in components:
+        components["likelihood"].autoencoder = [components.get("autoencoder")]
+        components["likelihood"].set_observation_sampler(components["observation_distilled"])
+    if dtype != torch.float32:
+        _cast_nets(components, dtype)
+    return LearnedWorldModel(components, meta, device, dtype, sampler=sampler, ode_steps=ode_steps)

@@ -249,7 +249,8 @@ class VOPP(Planner):
     def _step_level(
         self, nodes: torch.Tensor, states: torch.Tensor, active: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
-        """One level for all simulations: act, step, widen, resample, arrive.
+        """One level for all simulations: act, step, widen (sampling observations for new branches),
+        resample, arrive.
 
         ``nodes [B]`` (belief nodes, the sink where finished), ``states [B, S]``, ``active [B]``
         bool. Returns the children reached ``[B]``, their states ``[B, S]``, which simulations
@@ -265,13 +266,12 @@ class VOPP(Planner):
         next_states = wm.sample_next_states(states, actions, generator=generator)
         rewards = task.reward(states, actions, next_states)
         going_on = active & ~task.is_terminal(next_states)
-        observations = wm.sample_observations(next_states, actions, generator=generator)
 
         # Group by action node u * A + a, the simulations that go on first within each group.
         key, order = torch.sort((nodes * self.num_actions + actions) * 2 + (~going_on).long())
         action_node = key >> 1
-        actions, next_states, observations, rewards, active, going_on = (
-            x.index_select(0, order) for x in (actions, next_states, observations, rewards, active, going_on)
+        actions, next_states, rewards, active, going_on = (
+            x.index_select(0, order) for x in (actions, next_states, rewards, active, going_on)
         )
         _, group, group_size = torch.unique_consecutive(key, return_inverse=True, return_counts=True)
         group_start = (torch.cumsum(group_size, 0) - group_size).index_select(0, group)
@@ -294,9 +294,10 @@ class VOPP(Planner):
         new_ids = tree.num_nodes + torch.cumsum(creates, 0) - 1
         created = torch.nonzero(creates).squeeze(1)
         created_under = action_node.index_select(0, created)
-        tree.new_nodes(
-            created.numel(), created_under, observations.index_select(0, created), next_states.index_select(0, created)
-        )
+        created_states = next_states.index_select(0, created)
+        # Only the simulations that open a branch need an observation: o ~ Z(s', a).
+        observations = wm.sample_observations(created_states, actions.index_select(0, created), generator=generator)
+        tree.new_nodes(created.numel(), created_under, observations, created_states)
         slots = (block_start + old_children + rank).index_select(0, created)
         tree.child_pool.index_copy_(0, slots, new_ids.index_select(0, created))
         tree.flat("num_children").index_copy_(0, created_under, children.index_select(0, created))
@@ -380,11 +381,15 @@ class VOPP(Planner):
         prior = self.tree.leaf_estimate(nodes) - math.log(self.num_actions) / self.config.eta
         return prior.to(self.config.dtype)[:, None]
 
-    def _effective_psi(self, nodes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _effective_psi(
+        self, nodes: torch.Tensor, action_visits: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Psi(b, .) with the current prior for unexpanded actions, the prior and the 0/1 mask of
-        expanded actions: ``[B] -> [B, A], [B, 1], [B, A]``."""
+        expanded actions: ``[B] -> [B, A], [B, 1], [B, A]`` (``action_visits [B, A]`` if at hand)."""
         tree = self.tree
-        expanded = tree["action_visits"].index_select(0, nodes).clamp(max=1).to(self.config.dtype)
+        if action_visits is None:
+            action_visits = tree["action_visits"].index_select(0, nodes)
+        expanded = action_visits.clamp(max=1).to(self.config.dtype)
         prior = self._prior(nodes)
         psi = torch.lerp(prior.expand(-1, self.num_actions), tree["psi"].index_select(0, nodes), expanded)
         return psi, prior, expanded
@@ -403,9 +408,9 @@ class VOPP(Planner):
         """
         tree, gamma = self.tree, self.gamma
         for nodes in reversed(levels):
-            psi, prior, expanded = self._effective_psi(nodes)
-            action_visits = tree["action_visits"].index_select(0, nodes).clamp(min=1)
-            q = (tree["action_return"].index_select(0, nodes) / action_visits).to(self.config.dtype)
+            action_visits = tree["action_visits"].index_select(0, nodes)
+            psi, prior, expanded = self._effective_psi(nodes, action_visits)
+            q = (tree["action_return"].index_select(0, nodes) / action_visits.clamp(min=1)).to(self.config.dtype)
             psi = torch.lerp(prior.expand(-1, self.num_actions), psi - self._log_sum_exp(psi)[:, None] + q, expanded)
             tree["psi"].index_copy_(0, nodes, psi)
             weighted = tree["visits"].index_select(0, nodes) * self._log_sum_exp(psi).double()

@@ -52,3 +52,39 @@ def plot_belief_evolution(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_learning_curves(model_dir: str | Path, path: str | Path) -> Path:
+    """One panel per trained component: its loss (from ``MODEL_DIR/logs/NAME.jsonl``) vs step."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    logs = sorted((Path(model_dir) / "logs").glob("*.jsonl"))
+    if not logs:
+        raise FileNotFoundError(f"no loss logs (logs/*.jsonl) in {model_dir}: train a model there first")
+    cols = min(3, len(logs))
+    rows = math.ceil(len(logs) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.8 * rows), squeeze=False)
+    for ax, log in zip(axes.flat, logs):
+        entries = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+        steps = [e["step"] for e in entries if "loss" in e]
+        losses = [e["loss"] for e in entries if "loss" in e]
+        ax.plot(steps, losses, lw=1)
+        if losses and min(losses) > 0:
+            ax.set_yscale("log")
+        ax.set_title(log.stem, fontsize=9)
+        ax.set_xlabel("step")
+        ax.set_ylabel("loss")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(logs):]:
+        ax.axis("off")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,39 @@
+"""``voila experiment``: collect -> train -> evaluate on a problem, beside the perfect model."""
+
+from voila.experiments.pipeline import ExperimentConfig, run_experiment
+
+
+def add_experiment_options(parser, defaults: ExperimentConfig) -> None:
+    """Options of every command that runs the pipeline, with ``defaults``."""
+    parser.add_argument("--profile", default=defaults.profile, choices=["paper", "fast"], help="training profile")
+    parser.add_argument("--transitions", type=int, default=defaults.transitions, help="offline transitions")
+    parser.add_argument("--episodes", type=int, default=defaults.episodes, help="test runs per model")
+    parser.add_argument("--variant-episodes", type=int, default=defaults.variant_episodes,
+                        help="test runs per model on the task variant (0 skips it)")
+    parser.add_argument("--planning-time", type=float, default=defaults.planning_time_s, help="planning s per step")
+    parser.add_argument("--seed", type=int, default=defaults.seed, help="seed of data, training and test runs")
+    parser.add_argument("--planner", default=defaults.planner, help="planner name")
+    parser.add_argument("--particles", type=int, default=defaults.num_particles, help="belief particles")
+    parser.add_argument("--lam", type=float, default=defaults.lam, help="lambda of the filter")
+    parser.add_argument("--device", default=defaults.device, help="torch device")
+
+
+def config_from(args, problem: str) -> ExperimentConfig:
+    return ExperimentConfig(problem=problem, profile=args.profile, transitions=args.transitions, seed=args.seed,
+                            episodes=args.episodes, variant_episodes=args.variant_episodes,
+                            planning_time_s=args.planning_time, planner=args.planner,
+                            num_particles=args.particles, lam=args.lam, device=args.device)
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("experiment", help="the whole method: collect, train, evaluate (resumable)")
+    parser.add_argument("problem", help="problem name (see `voila envs`)")
+    parser.add_argument("--out", required=True, help="experiment directory (resumed if it exists)")
+    add_experiment_options(parser, ExperimentConfig())
+    parser.set_defaults(func=run)
+
+
+def run(args) -> None:
+    results = run_experiment(config_from(args, args.problem), args.out)
+    print(results["markdown"])
+    print(f"results in {args.out}/results.json, results.csv, results.md; figures belief_evolution.png, learning_curves.png")

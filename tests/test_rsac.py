@@ -13,6 +13,7 @@ import torch
 from voila.agent import run_episode
 from voila.baselines import EpisodeBuffer, RSACConfig, RSACPolicy, RSACTrainer, run_agent_episode, run_env_episode
 from voila.baselines.rsac import td_targets
+from voila.baselines.train import first_reaching, read_curve
 from voila.baselines.checkpoint import CorruptCheckpointError, latest_checkpoint, load_checkpoint
 from voila.planning.base import Planner
 from voila.problems import make
@@ -94,8 +95,9 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])]
     points = {r["transitions"]: r["success_rate"] for r in resumed.curve}  # plus a point where train(90) ended
     assert all(points[r["transitions"]] == r["success_rate"] for r in straight.curve)
-    csv_lines = (tmp_path / "resumed" / "curve.csv").read_text().splitlines()
-    assert csv_lines[0].startswith("transitions,") and len(csv_lines) == len(resumed.curve) + 1
+    rows = read_curve(tmp_path / "resumed")
+    assert [r["transitions"] for r in rows] == [r["transitions"] for r in resumed.curve]
+    assert [r["success_rate"] for r in rows] == pytest.approx([r["success_rate"] for r in resumed.curve])
     assert (tmp_path / "resumed" / "curve.png").stat().st_size > 0
 
 
@@ -205,3 +207,10 @@ def test_greedy_env_episode_reports_success_from_the_environment():
     result = run_env_episode(CueMemoryEnv(), trainer.agent.actor, seed=3, gamma=0.9, max_steps=MEMORY_STEPS)
     assert result["steps"] == MEMORY_STEPS
     assert result["discounted_return"] == pytest.approx(0.9**4 * (1.0 if result["success"] else -1.0))
+
+
+def test_first_reaching_reads_the_data_efficiency_figure_off_the_curve():
+    curve = [{"transitions": 0, "success_rate": 0.2}, {"transitions": 5000, "success_rate": 0.97}, {"transitions": 10000, "success_rate": 1.0}]
+    assert first_reaching(curve, 0.95) == 5000
+    assert first_reaching(curve, 1.0) == 10000
+    assert first_reaching(curve[:2], 1.0) is None

@@ -105,6 +105,8 @@ def _stop_on_signals():
     flag = {"stop": False}
 
     def handler(signum, frame):
+        if flag["stop"]:  # a second signal: stop now, without a checkpoint
+            raise KeyboardInterrupt
         flag["stop"] = True
 
     previous = {}
@@ -303,6 +305,21 @@ class RSACTrainer:
                 self._record_point()
             self.save()
         return self.curve
+
+
+def first_reaching(curve: list[dict], success_rate: float) -> int | None:
+    """The transitions of the first curve point whose success rate is at least ``success_rate``
+    (the data-efficiency figure beside a planner's rate), or None if no point reaches it."""
+    for row in curve:
+        if float(row["success_rate"]) >= success_rate - 1e-9:
+            return int(row["transitions"])
+    return None
+
+
+def read_curve(run_dir: str | Path) -> list[dict]:
+    """The rows of ``run_dir/curve.csv`` (numbers as floats)."""
+    with open(Path(run_dir) / "curve.csv", newline="") as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
 def write_curve(curve: list[dict], run_dir: str | Path, title: str = "") -> tuple[Path, Path]:

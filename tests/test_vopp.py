@@ -73,7 +73,9 @@ def tiger_belief(p_left: float) -> ParticleBelief:
     [(0.5, LISTEN), (0.97, LISTEN), (0.995, OPEN_RIGHT), (0.005, OPEN_LEFT)],
 )
 def test_tiger_root_action_is_optimal(p_left, optimal):
-    config = voila.VOPPConfig(num_parallel_sims=4096, max_depth=12, max_simulations=4096 * 60, seed=1)
+    config = voila.VOPPConfig(
+        num_parallel_sims=4096, max_depth=12, depth_beta=4, eta=2.0, alpha_o=0.5, max_simulations=4096 * 60, seed=1
+    )
     planner = voila.VOPP(TigerTask(), TigerWorld(), config)
     action, info = planner.plan(tiger_belief(p_left), time_budget_s=60.0)
     assert action == optimal, info["root_psi"]
@@ -151,7 +153,7 @@ def test_backup_matches_brute_force_value(start):
     task = ChainTask()
     exact = chain_value({int(start): 1.0}, depth, task)
     config = voila.VOPPConfig(
-        num_parallel_sims=8192, max_depth=depth, depth_beta=depth, alpha_o=0.25, max_simulations=8192 * 60, seed=2
+        num_parallel_sims=8192, max_depth=depth, depth_beta=depth, eta=2.0, alpha_o=0.25, max_simulations=8192 * 60, seed=2
     )
     planner = voila.VOPP(task, ChainWorld(), config)
     belief = ParticleBelief(torch.full((8, 1), start))

@@ -61,16 +61,24 @@ from voila.pomdp import Task, WorldModel, unchecked
 
 @dataclass(frozen=True)
 class VOPPConfig:
-    """Options of :class:`VOPP` (symbols as in the module docstring)."""
+    """Options of :class:`VOPP` (symbols as in the module docstring).
 
-    eta: float = 2.0  # eta: temperature of the reference policy softmax(eta Psi) and of V
+    The defaults are those tuned on FloorPositioning with the true model at 1 s per step on a
+    2-core CPU: many short iterations of 2048 simulations (the PORPP policy sharpens with every
+    backup), depth 15 from the first iteration (the heuristic values the leaves), and few
+    observation branches (k_o N^0.25) so that belief nodes keep enough simulations to hold a
+    mixture of hypotheses a few levels deep. Larger batches pay off where a step is cheap
+    relative to the per-operation overhead (GPUs, ``voila bench planner``).
+    """
+
+    eta: float = 5.0  # eta: temperature of the reference policy softmax(eta Psi) and of V
     gamma: float | None = None  # discount; None takes the task's
-    num_parallel_sims: int = 16384  # simulations descended together in each iteration
-    max_depth: int = 40  # deepest level an iteration may reach
-    depth_beta: float = 4.0  # depth schedule: depth_t = min(int(beta * t^alpha + 1), max_depth)
+    num_parallel_sims: int = 2048  # simulations descended together in each iteration
+    max_depth: int = 15  # deepest level an iteration may reach
+    depth_beta: float = 15.0  # depth schedule: depth_t = min(int(beta * t^alpha + 1), max_depth)
     depth_alpha: float = 1.0  # exponent of the depth schedule
     k_o: float = 1.0  # k_o: PW allows |C(a)| < k_o N(a)^alpha_o observation branches
-    alpha_o: float = 0.5  # alpha_o: PW exponent
+    alpha_o: float = 0.25  # alpha_o: PW exponent
     lam: float = 1.0  # lambda: temperature dividing log-likelihoods when resampling at a branch
     num_candidates: int = 4  # K >= 2: candidate successor states per joining simulation
     leaf_value: str = "heuristic"  # "heuristic" (the task's, 0 if it has none) or "zero"

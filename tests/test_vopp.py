@@ -199,3 +199,28 @@ def test_floor_positioning_plan_reports_search_numbers():
     # A second plan reuses the tree's buffers and gives a fresh tree.
     _, again = planner.plan(problem.initial_belief(200), 30.0)
     assert again["simulations"] == 512 * 4
+
+
+def test_progressive_widening_bounds_and_tree_links():
+    problem = voila.make("floor-positioning")
+    config = voila.VOPPConfig(num_parallel_sims=1024, max_depth=6, k_o=1.0, alpha_o=0.5, max_simulations=1024 * 5)
+    planner = voila.VOPP(problem.task, problem.world_model, config)
+    planner.plan(problem.initial_belief(500, generator=torch.Generator().manual_seed(3)), 30.0)
+    tree = planner.tree
+    rows = slice(1, tree.num_nodes)  # every node but the sink
+    visits = tree["action_visits"][rows].flatten()
+    children = tree["num_children"][rows].flatten()
+    assert bool((children <= torch.ceil(config.k_o * visits**config.alpha_o)).all())
+    assert int(children.sum()) == tree.num_nodes - 2  # every node but the sink and the root is a child
+    # Each listed child points back to its action node, and no child is listed twice.
+    flat = torch.arange(tree.num_nodes * 9).view(-1, 9)[rows].flatten()
+    owner = torch.repeat_interleave(flat, children)
+    first = torch.repeat_interleave(tree["child_start"][rows].flatten(), children)
+    within = torch.arange(owner.numel()) - torch.repeat_interleave(torch.cumsum(children, 0) - children, children)
+    kids = tree.child_pool[first + within]
+    assert bool((tree["parent"][kids] == owner).all())
+    assert torch.unique(kids).numel() == kids.numel() == tree.num_nodes - 2
+    # Visits are conserved: arrivals at a node's children never exceed its action's visits.
+    arrivals = torch.zeros(tree.num_nodes * 9, dtype=torch.float64)
+    arrivals.index_add_(0, tree["parent"][2 : tree.num_nodes], tree["visits"][2 : tree.num_nodes])
+    assert bool((arrivals.view(-1, 9)[rows].flatten() <= visits).all())

@@ -24,7 +24,11 @@ def register(subparsers) -> None:
     rsac.add_argument("--eval-every", type=int, default=None, help="transitions between curve points (default 5000)")
     rsac.add_argument("--eval-episodes", type=int, default=None, help="greedy episodes per curve point (default 50)")
     rsac.add_argument(
-        "--updates-per-transition", type=float, default=None, help="gradient steps per transition (default 1.0)"
+        "--updates-per-transition",
+        type=float,
+        default=None,
+        help="gradient steps per transition (default 1.0, pomdp-baselines' value; one step on 32 episodes of "
+        "200 steps takes ~0.3 s on one CPU core, so CPU runs of FloorPositioning use 0.1)",
     )
     rsac.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     rsac.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -12,6 +12,8 @@ def register(subparsers) -> None:
     parser.add_argument("--out", required=True, help="model directory (weights, configs, logs); resumed if present")
     parser.add_argument("--profile", default="fast", choices=["paper", "fast"], help="network sizes and schedules")
     parser.add_argument("--seed", type=int, default=0, help="seed of initialisation, batches and noise")
+    parser.add_argument("--override", default=None,
+                        help='JSON merged into the profile, e.g. \'{"likelihood": {"steps": 100}}\'')
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     parser.set_defaults(func=run)
 
@@ -27,6 +29,9 @@ def run(args) -> None:
     if data.header["problem"] != args.problem:
         raise ValueError(f"the dataset at {args.data} was collected on {data.header['problem']!r}, not {args.problem!r}")
     cfg = PROFILES[args.profile].replace(seed=args.seed)
+    if args.override:
+        cfg = cfg.override(json.loads(args.override))
+        cfg = cfg.replace(profile=f"{cfg.profile}+override")
     summary = train_world_model(data, args.out, cfg, data_dir=args.data)
     print(json.dumps(summary, indent=2))
     print(f"model written to {args.out}; load it with voila.load_world_model({args.out!r})")

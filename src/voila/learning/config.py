@@ -67,6 +67,22 @@ class TrainConfig:
     def replace(self, **changes) -> TrainConfig:
         return dataclasses.replace(self, **changes)
 
+    def override(self, changes: dict) -> TrainConfig:
+        """A copy with ``changes`` merged in; component entries may be partial dicts, e.g.
+        ``{"likelihood": {"steps": 100}, "distill_ode_steps": 5}``. Unknown keys raise ``ValueError``."""
+        d = self.to_dict()
+        for k, v in changes.items():
+            if k not in d:
+                raise ValueError(f"unknown training option {k!r}; known: {', '.join(sorted(d))}")
+            if isinstance(d[k], dict):
+                unknown = set(v) - set(d[k])
+                if unknown:
+                    raise ValueError(f"unknown option(s) {sorted(unknown)} of {k!r}; known: {', '.join(sorted(d[k]))}")
+                d[k] = {**d[k], **v}
+            else:
+                d[k] = v
+        return TrainConfig.from_dict(d)
+
 
 PAPER = TrainConfig(
     profile="paper",
@@ -82,13 +98,14 @@ PAPER = TrainConfig(
 FAST = TrainConfig(
     profile="fast",
     transition_diffusion=ComponentConfig(width=256, num_layers=4, steps=4000, batch_size=512, lr=1e-3),
-    transition_distilled=ComponentConfig(width=256, num_layers=3, steps=3000, batch_size=512, lr=1e-3),
+    transition_distilled=ComponentConfig(width=256, num_layers=4, steps=4000, batch_size=512, lr=1e-3),
     observation_diffusion=ComponentConfig(width=256, num_layers=4, steps=4000, batch_size=512, lr=1e-3),
-    observation_distilled=ComponentConfig(width=256, num_layers=3, steps=3000, batch_size=512, lr=1e-3),
-    likelihood=ComponentConfig(width=256, num_layers=3, steps=1500, batch_size=256, lr=1e-3, amp=True),
+    observation_distilled=ComponentConfig(width=256, num_layers=4, steps=4000, batch_size=512, lr=1e-3),
+    likelihood=ComponentConfig(width=128, num_layers=3, steps=500, batch_size=128, lr=1e-3, warmup_steps=50),
     autoencoder=ComponentConfig(width=256, num_layers=2, steps=1500, batch_size=64, lr=1e-3),
     distill_ode_steps=10,
     distill_targets_per_row=2,
+    likelihood_group=4,
 )
 
 PROFILES = {"paper": PAPER, "fast": FAST}

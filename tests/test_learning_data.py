@@ -1,0 +1,120 @@
+"""Offline data: batched collection, the dataset file format, corrupt-file errors."""
+
+import json
+import os
+import time
+
+import pytest
+import torch
+
+import voila
+from voila.envs.floor_positioning import next_states_of
+from voila.learning.data import DATASET_FILE, REQUIRED_HEADER, collect, load_dataset, save_dataset
+from voila.learning.io import CorruptFileError, read_tensors, write_tensors
+
+
+@pytest.fixture(scope="module")
+def small():
+    p = voila.make("floor-positioning")
+    return collect(p.world_model, p.task, 3000, seed=3, num_envs=64, problem=p.name)
+
+
+def test_collect_rows_follow_the_simulator(small):
+    d = small
+    assert len(d) == 3000 and d.states.dtype == torch.float32 and d.actions.dtype == torch.int64
+    for k in REQUIRED_HEADER:
+        assert k in d.header
+    assert d.header["policy"] == "uniform" and d.header["num_transitions"] == 3000
+    # transitions are the true deterministic moves (checked in float64 on the float32-stored rows)
+    expect = next_states_of(d.states.double(), d.actions).float()
+    assert torch.allclose(d.next_states, expect, atol=1e-6)
+    # episodes are contiguous, steps count up from 0, consecutive rows chain s' -> s
+    assert bool((d.episodes[1:] >= d.episodes[:-1]).all())
+    same = d.episodes[1:] == d.episodes[:-1]
+    assert bool((d.steps[1:][same] == d.steps[:-1][same] + 1).all())
+    assert torch.equal(d.states[1:][same], d.next_states[:-1][same])
+    assert bool((d.steps[1:][~same] == 0).all())
+    # the uniform policy: every action near 1/9 of the rows
+    freq = torch.bincount(d.actions, minlength=9).double() / len(d)
+    assert float((freq - 1 / 9).abs().max()) < 0.03
+    # observations: noise around the true readings has std 0.01
+    from voila.envs.floor_positioning import observation_means
+
+    resid = d.observations.double() - observation_means(d.next_states.double())
+    assert 0.009 < float(resid.std()) < 0.011
+
+
+def test_collect_50k_under_paper_time():
+    p = voila.make("floor-positioning")
+    t0 = time.perf_counter()
+    d = collect(p.world_model, p.task, 50_000, seed=0, problem=p.name)
+    assert time.perf_counter() - t0 < 1.9
+    assert d.header["collection_time_s"] < 1.9 and len(d) == 50_000
+
+
+def test_save_load_round_trip(small, tmp_path):
+    save_dataset(small, tmp_path / "d")
+    back = load_dataset(tmp_path / "d")
+    for f in ("states", "actions", "next_states", "observations", "episodes", "steps", "terminated"):
+        assert torch.equal(getattr(back, f), getattr(small, f))
+    assert back.header == small.header
+    assert json.loads((tmp_path / "d" / "header.json").read_text()) == small.header
+    assert not [n for n in os.listdir(tmp_path / "d") if n.endswith(".tmp")]
+
+
+def test_split_is_by_episode(small):
+    train, held = small.split(0.1, seed=0)
+    assert len(train) + len(held) == len(small) and len(held) > 0
+    assert not set(train.episodes.tolist()) & set(held.episodes.tolist())
+
+
+def test_corrupt_files_are_named(small, tmp_path):
+    path = tmp_path / "d"
+    save_dataset(small, path)
+    raw = (path / DATASET_FILE).read_bytes()
+    (path / DATASET_FILE).write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(CorruptFileError, match="not a readable safetensors"):
+        load_dataset(path)
+    with pytest.raises(FileNotFoundError, match="voila collect"):
+        load_dataset(tmp_path / "missing")
+
+    def rewrite(change=None, header=None, drop=None):
+        t = {f: getattr(small, f).clone() for f in ("states", "actions", "next_states", "observations", "episodes",
+                                                    "steps", "terminated")}
+        if change:
+            change(t)
+        if drop:
+            del t[drop]
+        write_tensors(path / DATASET_FILE, t, header or small.header)
+
+    rewrite(lambda t: t["states"].__setitem__((5, 0), float("nan")))
+    with pytest.raises(CorruptFileError, match="states contains 1 NaN"):
+        load_dataset(path)
+    rewrite(lambda t: t.__setitem__("actions", t["actions"].to(torch.int32)))
+    with pytest.raises(CorruptFileError, match="actions has dtype"):
+        load_dataset(path)
+    rewrite(lambda t: t.__setitem__("observations", t["observations"][:, :3].contiguous()))
+    with pytest.raises(CorruptFileError, match="observations has shape"):
+        load_dataset(path)
+    rewrite(header={**small.header, "version": 99})
+    with pytest.raises(CorruptFileError, match="version 99"):
+        load_dataset(path)
+    rewrite(drop="episodes")
+    with pytest.raises(CorruptFileError, match="lacks the arrays"):
+        load_dataset(path)
+
+
+def test_interrupted_write_leaves_old_file(small, tmp_path, monkeypatch):
+    path = tmp_path / "x.safetensors"
+    write_tensors(path, {"a": torch.ones(3)}, {"v": 1})
+
+    def boom(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", boom)
+    with pytest.raises(KeyboardInterrupt):
+        write_tensors(path, {"a": torch.zeros(3)}, {"v": 2})
+    monkeypatch.undo()
+    t, meta = read_tensors(path)
+    assert torch.equal(t["a"], torch.ones(3)) and meta == {"v": 1}
+    assert os.listdir(tmp_path) == ["x.safetensors"]

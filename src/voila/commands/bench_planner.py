@@ -1,7 +1,10 @@
 """``voila bench planner``: VOPP's search throughput beside pomdp_py's POMCP, in one process.
 
 Both planners plan from the problem's initial belief with the true model for the same budget,
-after a warm-up, ``--runs`` times each; the JSON reports medians. A *simulation step* is one
+after a warm-up, ``--runs`` times each; the JSON reports medians. Rates per wall-clock second
+(``*_per_s``, the ratio the issue asks for) sit beside rates per CPU-second of the process
+(``*_per_cpu_s``) and the share of a core the process got (``cpu_share``): on a shared machine
+the wall-clock rates fall with the load, the CPU-time rates much less. A *simulation step* is one
 world-model transition taken inside the search (tree descent and rollout alike): VOPP reports
 it in ``info["sim_steps"]``; for POMCP the pomdp_py transition model below counts its calls.
 
@@ -167,10 +170,14 @@ def run_vopp(problem, config: VOPPConfig, budget_s: float, runs: int, seed: int)
     planner.plan(belief, budget_s)  # warm-up: allocations, first-call costs
     results = []
     for _ in range(runs):
+        cpu = time.process_time()
         _, info = planner.plan(belief, budget_s)
+        cpu = time.process_time() - cpu
         results.append(
             {
                 "sim_steps_per_s": info["sim_steps"] / info["time_s"],
+                "sim_steps_per_cpu_s": info["sim_steps"] / cpu,
+                "cpu_share": cpu / info["time_s"],
                 "sims_per_s": info["simulations"] / info["time_s"],
                 "max_depth_reached": info["max_depth"],
                 "tree_nodes": info["tree_nodes"],
@@ -197,14 +204,16 @@ def run_pomcp(problem, budget_s: float, runs: int, depth: int, seed: int) -> dic
             rollout_policy=agent.policy_model,
         )
         transition.steps = 0
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         planner.plan(agent)
-        elapsed = time.perf_counter() - start
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
         if run == 0:
             continue  # warm-up
         results.append(
             {
                 "sim_steps_per_s": transition.steps / elapsed,
+                "sim_steps_per_cpu_s": transition.steps / cpu,
+                "cpu_share": cpu / elapsed,
                 "sims_per_s": planner.last_num_sims / elapsed,
             }
         )
@@ -221,6 +230,7 @@ def register(bench_subparsers) -> None:
     parser.add_argument("--pomcp-depth", type=int, default=VOPPConfig.max_depth, help="POMCP's max_depth")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     parser.add_argument("--device", default="cpu", help="torch device of VOPP")
+    parser.add_argument("--dtype", default="float32", choices=["float32", "float64"], help="VOPP's float dtype")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-reference", action="store_true", help="skip the pomdp_py POMCP reference")
     parser.add_argument("--json", default=None, help="also write the JSON here")
@@ -234,7 +244,11 @@ def run(args) -> None:
         torch.set_num_threads(args.threads)
     problem = make(args.problem)
     config = VOPPConfig(
-        num_parallel_sims=args.num_parallel_sims, max_depth=args.max_depth, device=args.device, seed=args.seed
+        num_parallel_sims=args.num_parallel_sims,
+        max_depth=args.max_depth,
+        device=args.device,
+        dtype=getattr(torch, args.dtype),
+        seed=args.seed,
     )
     vopp = run_vopp(problem, config, args.budget, args.runs, args.seed)
     result = {
@@ -256,8 +270,11 @@ def run(args) -> None:
                 "reference": "pomdp_py POMCP",
                 "reference_sim_steps_per_s": pomcp["sim_steps_per_s"],
                 "reference_sims_per_s": pomcp["sims_per_s"],
+                "reference_sim_steps_per_cpu_s": pomcp["sim_steps_per_cpu_s"],
+                "reference_cpu_share": pomcp["cpu_share"],
                 "reference_max_depth": args.pomcp_depth,
                 "ratio_vs_reference": vopp["sim_steps_per_s"] / pomcp["sim_steps_per_s"],
+                "ratio_vs_reference_cpu": vopp["sim_steps_per_cpu_s"] / pomcp["sim_steps_per_cpu_s"],
             }
         )
     text = json.dumps(result, indent=2)

@@ -248,11 +248,16 @@ class VOPP(Planner):
         return levels, steps, len(levels) - 1
 
     def _sample_actions(self, logits: torch.Tensor) -> torch.Tensor:
-        """a ~ softmax(logits) per row by inverse CDF: ``[B, A] -> [B]`` int64."""
-        weights = _exp_shifted(logits, logits.amax(dim=1, keepdim=True))
-        cumulative = torch.cumsum(weights, dim=1)
-        u = torch.rand(logits.shape[0], 1, generator=self._generator, device=logits.device, dtype=logits.dtype)
-        return (cumulative < u * cumulative[:, -1:]).sum(dim=1).clamp_(max=self.num_actions - 1)
+        """a ~ softmax(logits) per row by inverse CDF: ``[B, A] -> [B]`` int64.
+
+        Works on the transposed ``[A, B]`` copy: reductions over a short leading dimension run
+        as a few long vector operations, which is markedly faster on CPU than along dim 1.
+        """
+        columns = logits.t().contiguous()
+        weights = _exp_shifted(columns, columns.amax(dim=0, keepdim=True))
+        cumulative = torch.cumsum(weights, dim=0)
+        u = torch.rand(1, logits.shape[0], generator=self._generator, device=logits.device, dtype=logits.dtype)
+        return (cumulative < u * cumulative[-1:]).sum(dim=0).clamp_(max=self.num_actions - 1)
 
     def _step_level(
         self, nodes: torch.Tensor, states: torch.Tensor, active: torch.Tensor

@@ -414,26 +414,34 @@ class VOPP(Planner):
     def _backup(self, levels: list[torch.Tensor]) -> None:
         """The PORPP backup of the visited nodes, bottom-up, level by level.
 
-        ``levels[d] [B_d]``: belief nodes visited at depth d (duplicates and the sink allowed).
-        Per node: Psi(b, a) <- Psi(b, a) - V(b) + Q(b, a) for every expanded a, unexpanded actions
-        set to the prior, V(b) recomputed, and the parent's sum_o N(o) V(o) corrected by the change
-        of N(b) V(b) (once per distinct node).
+        ``levels[d] [B_d]``: belief nodes visited at depth d (duplicates and the sink allowed; each
+        distinct node is backed up once). Per node: Psi(b, a) <- Psi(b, a) - V(b) + Q(b, a) for
+        every expanded a, unexpanded actions set to the prior, V(b) recomputed, and the parent's
+        sum_o N(o) V(o) corrected by the change of N(b) V(b).
         """
         tree, gamma = self.tree, self.gamma
         for nodes in reversed(levels):
+            nodes = self._distinct(nodes)
             action_visits = tree["action_visits"].index_select(0, nodes)
             psi, prior, expanded = self._effective_psi(nodes, action_visits)
             q = (tree["action_return"].index_select(0, nodes) / action_visits.clamp(min=1)).to(self.config.dtype)
             psi = torch.lerp(prior.expand(-1, self.num_actions), psi - self._log_sum_exp(psi)[:, None] + q, expanded)
             tree["psi"].index_copy_(0, nodes, psi)
             weighted = tree["visits"].index_select(0, nodes) * self._log_sum_exp(psi).double()
-            # The position that wins a scatter to the node's scratch cell stands for its duplicates.
-            position = torch.arange(nodes.shape[0], device=nodes.device)
-            tree["scratch"].index_copy_(0, nodes, position)
-            distinct = (tree["scratch"].index_select(0, nodes) == position) & (nodes != SINK)
-            delta = torch.where(distinct, weighted - tree["weighted_value"].index_select(0, nodes), 0.0)
+            delta = weighted - tree["weighted_value"].index_select(0, nodes)
             tree.flat("action_return").index_add_(0, tree["parent"].index_select(0, nodes), gamma * delta)
             tree["weighted_value"].index_copy_(0, nodes, weighted)
+
+    def _distinct(self, nodes: torch.Tensor) -> torch.Tensor:
+        """The distinct node ids of ``nodes [B]`` other than the sink, in no particular order.
+
+        The position that wins a scatter to a node's scratch cell stands for its duplicates
+        (no sort needed)."""
+        scratch = self.tree["scratch"]
+        position = torch.arange(nodes.shape[0], device=nodes.device)
+        scratch.index_copy_(0, nodes, position)
+        keep = (scratch.index_select(0, nodes) == position) & (nodes != SINK)
+        return nodes.index_select(0, torch.nonzero(keep).squeeze(1))
 
 
 def _exp_shifted(x: torch.Tensor, top: torch.Tensor) -> torch.Tensor:

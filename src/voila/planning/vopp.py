@@ -32,6 +32,10 @@ a node with N(a) visits after them and C0 children creates min(m, max(0, ceil(k_
 - C0)) branches, the first ones of the group; the rest join uniformly among all its branches,
 old and new). After the descent the visited nodes are backed up bottom-up, level by level. The
 depth of an iteration t = 1, 2, ... is min(int(depth_beta * t^depth_alpha + 1), max_depth).
+Only visited nodes are backed up (their Q can have changed); a node off this iteration's paths
+keeps its preferences until a simulation passes it again. Planning stops at the time budget
+(a descent stops early when the remaining time only covers the backup) or at
+``max_simulations``.
 
 Leaf valuation: a state arriving at a node is valued by the task's ``heuristic_value`` (or 0
 when the task has none, or with ``leaf_value="zero"``); H(b) is the mean over arrivals. There
@@ -39,10 +43,13 @@ is no rollout: the prior of unexpanded actions carries H(b) into V(b).
 
 Tensor layout and reuse: the tree lives in :class:`~voila.planning.tree.BeliefTree` tables that
 grow by doubling and are reused from one ``plan`` call to the next. Finished simulations stay in
-the batch, parked at the sink node (fixed shapes); node indices are int64. Two places take a
+the batch, parked at the sink node (fixed shapes); node indices are int64. Three places take a
 compacted subset instead of a fixed-shape mask, on purpose: the rows of newly created nodes
-(written as one contiguous slice) and the joining simulations' resampling (K likelihood
-evaluations each, which would be wasted on the creators, the majority at deep levels).
+(written as one contiguous slice, and only they sample an observation), the joining
+simulations' resampling (K likelihood evaluations each, which would be wasted on the creators,
+the majority at deep levels) and the distinct nodes of a backup level (shallow levels repeat a
+few nodes thousands of times). Each level reads a handful of counts on the host (new nodes,
+moved blocks, simulations still going), which sizes those subsets.
 """
 
 from __future__ import annotations
@@ -84,7 +91,7 @@ class VOPPConfig:
     leaf_value: str = "heuristic"  # "heuristic" (the task's, 0 if it has none) or "zero"
     max_simulations: int | None = None  # stop after this many simulations (None: time budget only)
     device: str | None = None  # torch device of the search; None: the belief's device
-    dtype: torch.dtype = torch.float32  # float dtype of states, preferences and values
+    dtype: torch.dtype = torch.float32  # float dtype of states, preferences and values (running sums are float64)
     seed: int = 0  # seed of the planner's random generator
 
     def __post_init__(self):

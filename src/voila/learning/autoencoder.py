@@ -4,7 +4,8 @@ Architecture (the paper's, from VTS): three ELU conv layers of 16, 32 and 64 cha
 (kernel 4, stride 2, padding 1, so each halves H and W), flattened, then an MLP of 2 x 512 over
 ``[conv(o); s'_norm; onehot(a)]`` to the latent z (64-D in the paper). The decoder mirrors it:
 an MLP of 2 x 512 over ``[z; s'_norm; onehot(a)]`` to a 64-channel map, three transposed convs
-back to the image, and a sigmoid (pixels in [0, 1]). Trained with
+back to the image, linear, clamped to [0, 1] when decoding (a sigmoid saturated and stalled
+training on mostly dark images). Trained with
 ``L_rec = E ||o - D(s', a, E(s', a, o))||^2`` on pixels scaled to [0, 1], then frozen.
 
 Images are ``[B, H, W, C]`` (channels last, as Gymnasium returns them) or ``[B, H, W]``, uint8.
@@ -87,6 +88,10 @@ class ConvObservationAutoencoder(nn.Module):
 
     def decode(self, s: torch.Tensor, a: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """o = D(s', a, z): ``[B, S], [B], [B, latent_dim] -> [B, C, H, W]`` in [0, 1] (float32)."""
+        return self.decode_raw(s, a, z).clamp(0, 1)
+
+    def decode_raw(self, s: torch.Tensor, a: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """D's linear output before clamping to [0, 1] (no sigmoid: it saturates and stalls training)."""
         dtype = self.dec_mlp.inp.weight.dtype
         s_n = self.state_norm(s.to(torch.float32))
         h = self.dec_mlp(torch.cat([z.to(dtype), s_n.to(dtype)], dim=1), a)
@@ -94,11 +99,11 @@ class ConvObservationAutoencoder(nn.Module):
         C, H, W = image_layout(self.obs_shape)
         if x.shape[-2:] != (H, W):
             x = F.interpolate(x, size=(H, W), mode="bilinear", align_corners=False)
-        return torch.sigmoid(x.to(torch.float32))
+        return x.to(torch.float32)
 
     def loss(self, s: torch.Tensor, a: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
         """L_rec = mean squared pixel error (pixels in [0, 1])."""
-        return ((self.decode(s, a, self.encode(s, a, o)) - to_chw(o, self.obs_shape)) ** 2).mean()
+        return ((self.decode_raw(s, a, self.encode(s, a, o)) - to_chw(o, self.obs_shape)) ** 2).mean()
 
     def config(self) -> dict:
         return {"obs_shape": list(self.obs_shape), "state_dim": self.state_dim, "num_actions": self.num_actions,

@@ -142,7 +142,7 @@ def fit(
             if cfg.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
             opt.step()
-            value = float(loss)
+            value = float(loss.detach())
             running = value if running is None else 0.98 * running + 0.02 * value
             bar.update(1)
             elapsed = elapsed_before + time.perf_counter() - t0

@@ -72,10 +72,13 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
     meta = model_meta(data, cfg, data_dir)
     if (directory / "model.json").is_file():
         old = read_json(directory / "model.json")
-        if old.get("train_config") != meta["train_config"] or old.get("dataset_header") != meta["dataset_header"]:
+        same_data = {k: v for k, v in (old.get("dataset_header") or {}).items() if k != "collection_time_s"} == {
+            k: v for k, v in meta["dataset_header"].items() if k != "collection_time_s"}
+        if old.get("train_config") != meta["train_config"] or not same_data:
             raise ValueError(f"{directory} holds a model trained with another config or dataset; "
                              "use a new --out directory (or delete this one)")
-    write_json(directory / "model.json", meta)
+    else:
+        write_json(directory / "model.json", meta)
     train, _ = data.split(cfg.holdout_fraction, cfg.seed)
     torch.manual_seed(cfg.seed)
     comps = build_components(meta, cfg)
@@ -83,15 +86,20 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
     common = {"directory": directory, "seed": cfg.seed, "checkpoint_every_s": cfg.checkpoint_every_s,
               "log_every": cfg.log_every}
 
-    def run(name, module, loss_fn, num_rows, ccfg, params=None):
+    def run(name, module, loss_fn, num_rows, ccfg, params=None, extra_meta=None):
         if component_done(directory, name):
             info = load_component(directory, name, module)
             times[name] = float(info.get("training", {}).get("train_time_s", 0.0))
+            if "targets_time_s" in info:
+                times[name + "_targets"] = float(info["targets_time_s"])
             print(f"{name}: already trained ({times[name]:.1f} s), skipped")
             module.eval()
             return
-        summary = fit(name, module, loss_fn, num_rows, ccfg, meta={"module": module.config()}, params=params, **common)
+        meta = {"module": module.config(), **(extra_meta or {})}
+        summary = fit(name, module, loss_fn, num_rows, ccfg, meta=meta, params=params, **common)
         times[name] = summary["train_time_s"]
+        if extra_meta and "targets_time_s" in extra_meta:
+            times[name + "_targets"] = extra_meta["targets_time_s"]
 
     s, a, s2 = train.states, train.actions, train.next_states
     N = len(train)
@@ -102,7 +110,7 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
     if not component_done(directory, "transition_diffusion"):
         td.fit_normalizers(s, delta)
     run("transition_diffusion", td, lambda i, g: td.loss(s[i], a[i], delta[i], g), N, cfg.transition_diffusion)
-    _distill(directory, "transition_distilled", td, comps["transition_distilled"], s, a, cfg, run, times)
+    _distill(directory, "transition_distilled", td, comps["transition_distilled"], s, a, cfg, run)
 
     # --- observations: x = o (flattened) or z = E(s', a, o), condition c = s' -------------
     if data.is_image:
@@ -122,7 +130,7 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
     if not component_done(directory, "observation_diffusion"):
         od.fit_normalizers(s2, x_obs)
     run("observation_diffusion", od, lambda i, g: od.loss(s2[i], a[i], x_obs[i], g), N, cfg.observation_diffusion)
-    _distill(directory, "observation_distilled", od, comps["observation_distilled"], s2, a, cfg, run, times)
+    _distill(directory, "observation_distilled", od, comps["observation_distilled"], s2, a, cfg, run)
 
     # --- likelihood l(s', a, o): InfoNCE over B x B pairs ----------------------------------
     lik = comps["likelihood"]
@@ -149,7 +157,7 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
     return summary
 
 
-def _distill(directory, name, teacher, student, c, a, cfg, run, times):
+def _distill(directory, name, teacher, student, c, a, cfg, run):
     """Targets from the teacher's ODE sampler, then fit the one-step student (L_dist)."""
     target_time = 0.0
     if not component_done(directory, name):
@@ -161,5 +169,5 @@ def _distill(directory, name, teacher, student, c, a, cfg, run, times):
     else:
         loss_fn, num_rows = None, 0
     ccfg = cfg.transition_distilled if name == "transition_distilled" else cfg.observation_distilled
-    run(name, student, loss_fn, num_rows, ccfg)
-    times[name + "_targets"] = round(target_time, 3)
+    run(name, student, loss_fn, num_rows, ccfg,
+        extra_meta={"targets_time_s": round(target_time, 3), "ode_steps": cfg.distill_ode_steps})

@@ -1,0 +1,120 @@
+"""Conditional diffusion (v-prediction, cosine schedule, DDIM) and its distillation, on a known 2-D mixture."""
+
+import math
+
+import pytest
+import torch
+
+from voila.learning.assess import energy_distance
+from voila.learning.config import ComponentConfig
+from voila.learning.diffusion import DiffusionSampler, alpha_sigma
+from voila.learning.distill import DistilledSampler, ode_targets
+from voila.learning.trainer import fit
+
+SEP, STD = 1.5, 0.15
+
+
+def mixture(c: torch.Tensor, a: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+    """x | (c, a): two modes at (c, 0) +- SEP * e_a (e_0 = x-axis, e_1 = y-axis), std STD: ``[B, 2]``."""
+    n = c.shape[0]
+    sign = torch.randint(2, (n,), generator=g).float() * 2 - 1
+    axis = torch.stack([1 - a.float(), a.float()], dim=1)
+    centre = torch.stack([c[:, 0], torch.zeros(n)], dim=1)
+    return centre + SEP * sign[:, None] * axis + STD * torch.randn(n, 2, generator=g)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    n = 6000
+    c = torch.rand(n, 1, generator=g) * 2 - 1
+    a = torch.randint(2, (n,), generator=g)
+    x = mixture(c, a, g)
+    model = DiffusionSampler(1, 2, 2, width=128, num_layers=3, time_dim=16)
+    model.fit_normalizers(c, x)
+    cfg = ComponentConfig(width=128, num_layers=3, steps=1200, batch_size=256, lr=2e-3, warmup_steps=50)
+    fit("mixture", model, lambda i, gen: model.loss(c[i], a[i], x[i], gen), n, cfg, tmp_path_factory.mktemp("m"))
+    return model, c, a
+
+
+def conditions(g, m=16, k=256):
+    c = (torch.rand(m, 1, generator=g) * 2 - 1).repeat_interleave(k, 0)
+    a = torch.arange(m).remainder(2).repeat_interleave(k)
+    return c, a, m, k
+
+
+def test_cosine_schedule_ends():
+    a0, s0 = alpha_sigma(torch.tensor([0.0]))
+    a1, s1 = alpha_sigma(torch.tensor([1.0]))
+    assert float(a0) > 0.999 and float(s0) < 0.02
+    assert abs(float(a1)) < 1e-6 and abs(float(s1) - 1) < 1e-6
+    taus = torch.linspace(0, 1, 50)
+    al, si = alpha_sigma(taus)
+    assert torch.allclose(al**2 + si**2, torch.ones(50), atol=1e-6)
+    assert bool((al[1:] < al[:-1]).all())
+
+
+def test_diffusion_learns_the_mixture(trained):
+    model, _, _ = trained
+    g = torch.Generator().manual_seed(1)
+    c, a, m, k = conditions(g)
+    truth = mixture(c, a, g).reshape(m, k, 2)
+    truth2 = mixture(c, a, g).reshape(m, k, 2)
+    with torch.no_grad():
+        samples = model.sample(c, a, torch.randn(m * k, 2, generator=g), steps=25).reshape(m, k, 2)
+    # a unimodal Gaussian with each condition's true mean and covariance: what a regression cannot beat
+    flat = truth2.reshape(m, k, 2)
+    mean, cov = flat.mean(1, keepdim=True), torch.einsum("mki,mkj->mij", flat - flat.mean(1, keepdim=True),
+                                                         flat - flat.mean(1, keepdim=True)) / (k - 1)
+    gauss = mean + torch.einsum("mij,mkj->mki", torch.linalg.cholesky(cov), torch.randn(m, k, 2, generator=g))
+    d_model = float(energy_distance(samples, truth).mean())
+    d_floor = float(energy_distance(truth2, truth).mean())
+    d_gauss = float(energy_distance(gauss, truth).mean())
+    assert d_model < 0.1, (d_model, d_floor, d_gauss)
+    assert d_model < 0.25 * d_gauss, (d_model, d_gauss)
+    # both modes are populated: about half of the samples on each side of the condition's centre
+    axis_coord = torch.where(a.reshape(m, k) == 0, samples[..., 0] - c.reshape(m, k), samples[..., 1])
+    frac = (axis_coord > 0).float().mean(1)
+    assert float((frac - 0.5).abs().max()) < 0.2
+
+
+def test_ode_sampler_is_deterministic_in_omega(trained):
+    model, _, _ = trained
+    g = torch.Generator().manual_seed(2)
+    c, a, m, k = conditions(g, 4, 8)
+    omega = torch.randn(m * k, 2, generator=g)
+    with torch.no_grad():
+        assert torch.equal(model.sample(c, a, omega, 10), model.sample(c, a, omega, 10))
+        one = model.sample(c, a, omega, 1)
+    assert one.shape == (m * k, 2) and bool(torch.isfinite(one).all())
+    with pytest.raises(ValueError, match="at least one step"):
+        model.sample(c, a, omega, 0)
+
+
+def test_distillation_matches_its_teacher(trained, tmp_path):
+    teacher, c, a = trained
+    g = torch.Generator().manual_seed(3)
+    reps = 3
+    c_rep, a_rep = c.repeat(reps, 1), a.repeat(reps)
+    omega, x_hat = ode_targets(teacher, c_rep, a_rep, steps=10, generator=g, batch_size=4096)
+    student = DistilledSampler(1, 2, 2, width=128, num_layers=3)
+    student.copy_normalizers(teacher)
+    c_n = teacher.cond_norm(c_rep)
+    cfg = ComponentConfig(width=128, num_layers=3, steps=1500, batch_size=256, lr=2e-3, warmup_steps=50)
+    fit("student", student,
+        lambda i, gen: ((student.forward_normalized(c_n[i], a_rep[i], omega[i]) - x_hat[i]) ** 2).mean(),
+        c_rep.shape[0], cfg, tmp_path)
+    cc, aa, m, k = conditions(g)
+    om = torch.randn(m * k, 2, generator=g)
+    with torch.no_grad():
+        t_out = teacher.sample(cc, aa, om, 10)
+        s_out = student(cc, aa, om)
+    truth = mixture(cc, aa, g).reshape(m, k, 2)
+    d_teacher = float(energy_distance(t_out.reshape(m, k, 2), truth).mean())
+    d_student = float(energy_distance(s_out.reshape(m, k, 2), truth).mean())
+    # most samples land on the teacher's own output for the same omega (a one-step map of the ODE)
+    err = (s_out - t_out).norm(dim=1)
+    assert float(err.median()) < 0.15 * SEP, float(err.median())
+    assert d_student <= 1.5 * d_teacher + 0.02, (d_student, d_teacher)
+    assert math.isfinite(d_student)

@@ -1,0 +1,115 @@
+"""The contrastive likelihood l: B x B logits, InfoNCE, ranking true pairs first on a toy problem."""
+
+import pytest
+import torch
+
+from voila.learning.autoencoder import ConvObservationAutoencoder
+from voila.learning.config import ComponentConfig
+from voila.learning.likelihood import LikelihoodModel, grouped_batch, info_nce, neighbour_table
+from voila.learning.trainer import fit
+
+NOISE = 0.05
+
+
+def toy(n, g):
+    """s ~ U[-1, 1]^2, a in {0, 1, 2}, o = (sin(2 s_0) + 0.3 a, s_1 * s_0) + N(0, NOISE^2): ``[n, 2], [n], [n, 2]``."""
+    s = torch.rand(n, 2, generator=g) * 2 - 1
+    a = torch.randint(3, (n,), generator=g)
+    mean = torch.stack([torch.sin(2 * s[:, 0]) + 0.3 * a, s[:, 1] * s[:, 0] + 0.5 * s[:, 1]], dim=1)
+    return s, a, mean + NOISE * torch.randn(n, 2, generator=g), mean
+
+
+def exact_logits(s_mean, o):
+    return -((o[None, :, :] - s_mean[:, None, :]) ** 2).sum(-1) / (2 * NOISE**2)
+
+
+def top1(L):
+    return float((L.argmax(dim=1) == torch.arange(L.shape[0])).float().mean())
+
+
+def test_pair_logits_equal_rowwise_scores():
+    torch.manual_seed(0)
+    m = LikelihoodModel(2, 3, 4, width=32, num_layers=3, residual=False)
+    s, a, o = torch.randn(7, 2), torch.randint(4, (7,)), torch.randn(7, 3)
+    L = m.pair_logits(s, a, o)
+    rows = m(s.repeat_interleave(7, 0), a.repeat_interleave(7), o.repeat(7, 1)).reshape(7, 7)
+    assert torch.allclose(L, rows, atol=1e-5)
+
+
+def test_pair_logits_equal_rowwise_scores_images():
+    torch.manual_seed(0)
+    ae = ConvObservationAutoencoder((16, 16, 1), 2, 3, latent_dim=8, width=32, num_layers=2).eval()
+    m = LikelihoodModel(2, 8, 3, width=32, num_layers=3, autoencoder=ae, residual=False)
+    s, a = torch.randn(5, 2), torch.randint(3, (5,))
+    o = torch.randint(0, 256, (5, 16, 16, 1), dtype=torch.uint8)
+    L = m.pair_logits(s, a, o)
+    rows = m(s.repeat_interleave(5, 0), a.repeat_interleave(5), o.repeat(5, 1, 1, 1)).reshape(5, 5)
+    assert torch.allclose(L, rows, atol=1e-4)
+    # one image expanded over many states (the filter's call) scores like the materialised copies
+    one = o[:1].expand(5, 16, 16, 1)
+    assert torch.allclose(m(s, a, one), m(s, a, one.contiguous()), atol=1e-5)
+
+
+def test_info_nce_directions():
+    strong = torch.eye(6) * 50
+    for d in ("observations", "states", "both"):
+        assert float(info_nce(strong, d)) < 1e-6
+        assert abs(float(info_nce(torch.zeros(6, 6), d)) - float(torch.log(torch.tensor(6.0)))) < 1e-5
+    with pytest.raises(ValueError, match="directions"):
+        info_nce(strong, "sideways")
+
+
+def test_grouped_batches_hold_neighbours():
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(500, 2, generator=g)
+    nb = neighbour_table(x, 8)
+    d_nb = (x[nb] - x[:, None]).norm(dim=-1)
+    assert float(d_nb.max()) < 0.2 and bool((nb != torch.arange(500)[:, None]).all())
+    idx = torch.randint(500, (32,), generator=g)
+    b = grouped_batch(idx, nb, 4, g)
+    assert b.shape == (32,)
+    groups = b.reshape(8, 4)
+    assert float((x[groups[:, 1:]] - x[groups[:, :1]]).norm(dim=-1).max()) < 0.2
+
+
+@pytest.mark.parametrize("residual", [False, True])
+def test_info_nce_ranks_the_true_pair_first(residual, tmp_path):
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    s, a, o, _ = toy(8000, g)
+    m = LikelihoodModel(2, 2, 3, width=64, num_layers=3, residual=residual)
+    m.state_norm.fit(s)
+    m.obs_norm.fit(o)
+    if residual:  # a perfect f_Z stub: its noise-free output is the true mean
+        class TrueMean(torch.nn.Module):
+            def __init__(self):
+                super().__init__()
+                from voila.learning.nets import Normalizer
+
+                self.cond_norm, self.x_norm = Normalizer(2), Normalizer(2)
+
+            def forward_normalized(self, c_n, a_, omega):
+                return torch.stack([torch.sin(2 * c_n[:, 0]) + 0.3 * a_, c_n[:, 1] * c_n[:, 0] + 0.5 * c_n[:, 1]], 1)
+
+        m.set_observation_sampler(TrueMean())
+        m.fit_residual_scale(s, a, o)
+        assert torch.allclose(m.resid_std, torch.full((2,), NOISE), rtol=0.1)
+    held_s, held_a, held_o, held_mean = toy(64, g)
+    with torch.no_grad():
+        before = top1(m.pair_logits(held_s, held_a, held_o))
+    cfg = ComponentConfig(width=64, num_layers=3, steps=400, batch_size=64, lr=3e-3, warmup_steps=20)
+    params = list(m.net.parameters()) + ([m.quad] if residual else [])
+    fit("lik", m, lambda i, gen: info_nce(m.pair_logits(s[i], a[i], o[i])), 8000, cfg, tmp_path, params=params)
+    with torch.no_grad():
+        L = m.pair_logits(held_s, held_a, held_o)
+    exact = top1(exact_logits(held_mean, held_o))
+    learned = top1(L)
+    # 64 candidates: chance is 1/64; the exact Gaussian gets ~0.95 here
+    assert learned > 0.6 and learned > exact - 0.3, (learned, exact, before)
+    # learned scores over candidate observations rank like the exact log-likelihood
+    e = exact_logits(held_mean, held_o)
+    rank = lambda x: x.argsort(1).argsort(1).float()  # noqa: E731
+    rl, re = rank(L), rank(e)
+    rl, re = rl - rl.mean(1, keepdim=True), re - re.mean(1, keepdim=True)
+    spearman = float(((rl * re).sum(1) / (rl.norm(dim=1) * re.norm(dim=1))).mean())
+    assert spearman > 0.8, spearman

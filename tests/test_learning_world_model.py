@@ -1,0 +1,236 @@
+"""The learned WorldModel: interface, save/load round trips, bfloat16, corrupt files, resume, images."""
+
+import json
+import math
+
+import pytest
+import torch
+
+import voila
+from voila.belief import ParticleBelief
+from voila.learning import FAST, load_world_model, train_world_model
+from voila.learning.config import ComponentConfig
+from voila.learning.data import collect
+from voila.learning.io import CorruptFileError, read_tensors, write_tensors
+from voila.learning.nets import ConditionedMLP
+from voila.learning.trainer import fit
+from voila.pomdp import Task, WorldModel
+
+
+def tiny(steps=120, lik_steps=60, ae_steps=120, **extra):
+    c = lambda w, s, b=128: ComponentConfig(width=w, num_layers=2, steps=s, batch_size=b, lr=2e-3, warmup_steps=10)  # noqa: E731
+    return FAST.replace(
+        profile="tiny",
+        transition_diffusion=c(64, steps), transition_distilled=c(64, steps),
+        observation_diffusion=c(64, steps), observation_distilled=c(64, steps),
+        likelihood=c(32, lik_steps, 32), autoencoder=c(64, ae_steps, 32),
+        distill_ode_steps=4, distill_targets_per_row=1, latent_dim=8, **extra)
+
+
+@pytest.fixture(scope="module")
+def fp_model(tmp_path_factory):
+    p = voila.make("floor-positioning")
+    data = collect(p.world_model, p.task, 4000, seed=1, num_envs=64, problem=p.name)
+    out = tmp_path_factory.mktemp("fp")
+    summary = train_world_model(data, out, tiny())
+    return out, summary
+
+
+def test_training_writes_every_component(fp_model):
+    out, summary = fp_model
+    for name in ("transition_diffusion", "transition_distilled", "observation_diffusion", "observation_distilled",
+                 "likelihood"):
+        assert (out / f"{name}.safetensors").is_file() and (out / f"{name}.json").is_file()
+        rows = [json.loads(x) for x in (out / "logs" / f"{name}.jsonl").read_text().splitlines()]
+        assert rows[-1]["step"] > rows[0]["step"] and all(math.isfinite(r["loss"]) for r in rows)
+    assert not list((out / "checkpoints").glob("*.ckpt.safetensors"))
+    assert summary["total_train_time_s"] > 0 and set(summary["components_s"]) >= {"likelihood"}
+    # a rerun finds everything trained and skips it
+    again = train_world_model(__import__("voila.learning.data", fromlist=["x"]).collect(
+        voila.make("floor-positioning").world_model, voila.make("floor-positioning").task, 4000, seed=1,
+        num_envs=64, problem="floor-positioning"), out, tiny())
+    assert again["components_s"] == summary["components_s"]
+
+
+def test_interface_shapes_dtypes_and_determinism(fp_model):
+    out, _ = fp_model
+    wm = voila.load_world_model(out)
+    assert isinstance(wm, WorldModel) and (wm.state_dim, wm.obs_shape, wm.num_actions) == (2, (4,), 9)
+    s = torch.rand(50, 2, dtype=torch.float64)
+    a = torch.randint(9, (50,))
+    s2 = wm.sample_next_states(s, a, torch.Generator().manual_seed(0))
+    assert s2.shape == (50, 2) and s2.dtype == torch.float64
+    assert torch.equal(s2, wm.sample_next_states(s, a, torch.Generator().manual_seed(0)))
+    o = wm.sample_observations(s2.float(), a, torch.Generator().manual_seed(0))
+    assert o.shape == (50, 4) and o.dtype == torch.float32
+    ll = wm.log_likelihood(s2.float(), a, o)
+    assert ll.shape == (50,) and ll.dtype == torch.float32 and bool(torch.isfinite(ll).all())
+    s2.add_(1.0)  # returned tensors are ordinary tensors (not inference tensors): in-place works
+    o.mul_(2.0)
+    with pytest.raises(ValueError, match="shape"):
+        wm.sample_next_states(torch.rand(5, 3), torch.zeros(5, dtype=torch.int64))
+    with pytest.raises(ValueError, match="outside the valid range"):
+        wm.sample_next_states(torch.rand(5, 2), torch.full((5,), 9))
+
+
+def test_round_trip_and_bfloat16(fp_model):
+    out, _ = fp_model
+    a_wm, b_wm = load_world_model(out), load_world_model(out)
+    bf = load_world_model(out, dtype="bfloat16")
+    s = torch.rand(200, 2)
+    a = torch.randint(9, (200,))
+    x1 = a_wm.sample_next_states(s, a, torch.Generator().manual_seed(5))
+    assert torch.equal(x1, b_wm.sample_next_states(s, a, torch.Generator().manual_seed(5)))
+    xb = bf.sample_next_states(s, a, torch.Generator().manual_seed(5))
+    assert xb.dtype == torch.float32 and float((xb - x1).abs().max()) < 5e-3
+    ob = bf.sample_observations(s, a, torch.Generator().manual_seed(5))
+    of = a_wm.sample_observations(s, a, torch.Generator().manual_seed(5))
+    assert float((ob - of).abs().max()) < 0.05
+    with pytest.raises(ValueError, match="float32 or bfloat16"):
+        load_world_model(out, dtype=torch.float16)
+    d = load_world_model(out, sampler="diffusion", ode_steps=3)
+    assert d.sample_next_states(s, a).shape == (200, 2)
+
+
+def test_particle_filter_runs_on_the_learned_model(fp_model):
+    out, _ = fp_model
+    wm = load_world_model(out)
+    p = voila.make("floor-positioning")
+    belief = p.initial_belief(300, generator=torch.Generator().manual_seed(0))
+    obs = p.world_model.sample_observations(torch.tensor([[1.0, 0.3]]), torch.tensor([4]))
+    b2 = belief.update(wm, 4, obs[0])
+    assert isinstance(b2, ParticleBelief) and b2.num_particles == 300 and math.isfinite(b2.effective_sample_size())
+
+
+def test_corrupt_and_missing_components(fp_model, tmp_path):
+    import shutil
+
+    out, _ = fp_model
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    t, meta = read_tensors(bad / "likelihood.safetensors")
+    key = next(k for k in t if k.endswith("weight"))
+    t[key] = t[key].clone()
+    t[key].view(-1)[0] = float("nan")
+    write_tensors(bad / "likelihood.safetensors", t, meta)
+    with pytest.raises(ValueError, match="NaN"):
+        load_world_model(bad)
+    raw = (out / "likelihood.safetensors").read_bytes()
+    (bad / "likelihood.safetensors").write_bytes(raw[:100])
+    with pytest.raises(CorruptFileError, match="likelihood.safetensors"):
+        load_world_model(bad)
+    (bad / "likelihood.safetensors").unlink()
+    with pytest.raises(FileNotFoundError, match="likelihood"):
+        load_world_model(bad)
+    shutil.copy(out / "likelihood.safetensors", bad / "likelihood.safetensors")
+    cfg = json.loads((bad / "model.json").read_text())
+    cfg["train_config"]["likelihood"]["width"] = 48
+    (bad / "model.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="shape"):
+        load_world_model(bad)
+    (bad / "model.json").write_text("{not json")
+    with pytest.raises(CorruptFileError, match="not valid JSON"):
+        load_world_model(bad)
+    with pytest.raises(FileNotFoundError):
+        load_world_model(tmp_path / "nowhere")
+
+
+def test_resume_after_interruption_matches_uninterrupted(tmp_path):
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(512, 3, generator=g)
+    a = torch.randint(2, (512,), generator=g)
+    y = (x ** 2).sum(1, keepdim=True)
+    cfg = ComponentConfig(width=32, num_layers=2, steps=60, batch_size=32, lr=1e-2, warmup_steps=5)
+
+    def make():
+        torch.manual_seed(0)
+        return ConditionedMLP(3, 2, 1, 32, 2)
+
+    ref = make()
+    fit("c", ref, lambda i, gen: ((ref(x[i], a[i]) - y[i]) ** 2).mean(), 512, cfg, tmp_path / "ref")
+    m = make()
+    calls = {"n": 0}
+
+    def interrupted(i, gen):
+        calls["n"] += 1
+        if calls["n"] == 41:
+            raise KeyboardInterrupt
+        return ((m(x[i], a[i]) - y[i]) ** 2).mean()
+
+    with pytest.raises(KeyboardInterrupt):
+        fit("c", m, interrupted, 512, cfg, tmp_path / "run", checkpoint_every_s=0.0)
+    assert (tmp_path / "run" / "checkpoints" / "c.ckpt.safetensors").is_file()
+    m2 = make()  # a fresh process: new module, resumes from step 40
+    fit("c", m2, lambda i, gen: ((m2(x[i], a[i]) - y[i]) ** 2).mean(), 512, cfg, tmp_path / "run")
+    for (k, v), (_, w) in zip(ref.state_dict().items(), m2.state_dict().items()):
+        assert torch.allclose(v, w, atol=1e-6), k
+    steps = [json.loads(r)["step"] for r in (tmp_path / "run" / "logs" / "c.jsonl").read_text().splitlines()]
+    assert steps == sorted(steps) and len(steps) == len(set(steps))
+
+
+# --- image observations (no registered image problem yet: a synthetic one) -----------------------
+
+
+class BlobWorld(WorldModel):
+    """State (x, y) in [0, 1]^2, 4 moves of 0.1 (clamped); o: a 16 x 16 uint8 image of a blob at (x, y)."""
+
+    state_dim, obs_shape, num_actions = 2, (16, 16, 1), 4
+
+    def sample_next_states(self, states, actions, generator=None):
+        moves = torch.tensor([[0.1, 0], [-0.1, 0], [0, 0.1], [0, -0.1]], dtype=states.dtype)
+        return (states + moves[actions]).clamp(0, 1)
+
+    def sample_observations(self, next_states, actions, generator=None):
+        grid = (torch.arange(16, dtype=torch.float32) + 0.5) / 16
+        x, y = next_states[:, 0, None, None].float(), next_states[:, 1, None, None].float()
+        img = torch.exp(-((grid[None, None, :] - x) ** 2 + (grid[None, :, None] - y) ** 2) / (2 * 0.1**2))
+        img = img + 0.05 * torch.randn(img.shape, generator=generator)
+        return (img.clamp(0, 1) * 255).round().to(torch.uint8)[..., None]
+
+    def log_likelihood(self, next_states, actions, observations):
+        raise NotImplementedError
+
+
+class BlobTask(Task):
+    discount, max_steps, num_actions = 0.99, 40, 4
+
+    def sample_initial_states(self, n, generator=None, device=None):
+        return torch.rand(n, 2, generator=generator)
+
+    def reward(self, states, actions, next_states):
+        return torch.zeros(states.shape[0])
+
+    def is_terminal(self, next_states):
+        return torch.zeros(next_states.shape[0], dtype=torch.bool)
+
+
+def test_image_observations_end_to_end(tmp_path):
+    torch.manual_seed(0)
+    data = collect(BlobWorld(), BlobTask(), 2000, seed=0, num_envs=50, problem="blob")
+    assert data.observations.dtype == torch.uint8 and data.is_image
+    summary = train_world_model(data, tmp_path / "m", tiny(steps=150, lik_steps=150, ae_steps=500))
+    assert "autoencoder" in summary["components_s"]
+    wm = load_world_model(tmp_path / "m")
+    s = torch.rand(64, 2)
+    a = torch.randint(4, (64,))
+    o = wm.sample_observations(s, a, torch.Generator().manual_seed(0))
+    assert o.shape == (64, 16, 16, 1) and o.dtype == torch.uint8
+    # the autoencoder reconstructs better than the mean image
+    ae = wm.autoencoder
+    real = BlobWorld().sample_observations(s, a, torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        rec = ae.decode(s, a, ae.encode(s, a, real))
+    target = real.permute(0, 3, 1, 2).float() / 255
+    assert float(((rec - target) ** 2).mean()) < 0.7 * float(((target.mean(0, keepdim=True) - target) ** 2).mean())
+    # the likelihood scores real images: the true state beats a far one for most images
+    ll_true = wm.log_likelihood(s, a, real)
+    far = (s + 0.5).remainder(1.0)
+    ll_far = wm.log_likelihood(far, a, real)
+    assert ll_true.shape == (64,) and float((ll_true > ll_far).float().mean()) > 0.7
+    # one image expanded over many particles (the filter's call) works
+    one = real[:1].expand(64, 16, 16, 1)
+    assert wm.log_likelihood(s, a, one).shape == (64,)
+    with pytest.raises(TypeError, match="uint8"):
+        wm.log_likelihood(s, a, real.float())
+    bf = load_world_model(tmp_path / "m", dtype="bfloat16")
+    assert bf.sample_observations(s, a).dtype == torch.uint8

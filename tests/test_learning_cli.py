@@ -1,0 +1,72 @@
+"""`voila collect`, `voila train`, `voila assess`, `voila bench samplers` end to end on tiny sizes."""
+
+import json
+
+import pytest
+
+from voila.cli import main
+
+TINY = {
+    k: {"width": 32, "num_layers": 2, "steps": 40, "batch_size": 64, "warmup_steps": 5}
+    for k in ("transition_diffusion", "transition_distilled", "observation_diffusion", "observation_distilled")
+} | {"likelihood": {"width": 32, "num_layers": 2, "steps": 20, "batch_size": 32, "warmup_steps": 5},
+     "distill_ode_steps": 3, "distill_targets_per_row": 1}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    assert main(["collect", "floor-positioning", "--transitions", "3000", "--seed", "2", "--out", str(root / "d")]) == 0
+    assert main(["train", "floor-positioning", "--data", str(root / "d"), "--out", str(root / "m"),
+                 "--override", json.dumps(TINY)]) == 0
+    return root
+
+
+def test_collect_prints_header(trained, capsys):
+    assert main(["collect", "floor-positioning", "--transitions", "500", "--out", str(trained / "d2")]) == 0
+    out = capsys.readouterr().out
+    header = json.loads(out[: out.rindex("}") + 1])
+    assert header["num_transitions"] == 500 and header["policy"] == "uniform" and "collection_time_s" in header
+
+
+def test_train_rejects_mismatches(trained, capsys):
+    assert main(["train", "floor-positioning", "--data", str(trained / "d"), "--out", str(trained / "m"),
+                 "--profile", "paper"]) == 2
+    assert "another config" in capsys.readouterr().err
+    assert main(["train", "floor-positioning", "--data", str(trained / "d"), "--out", str(trained / "x"),
+                 "--override", '{"likelihood": {"depth": 3}}']) == 2
+    assert "unknown option" in capsys.readouterr().err
+    assert main(["train", "floor-positioning", "--data", str(trained / "nothing"), "--out", str(trained / "x")]) == 2
+
+
+def test_assess_and_bench_write_json(trained):
+    path = trained / "assess.json"
+    assert main(["assess", str(trained / "m"), "--conditions", "10", "--samples", "8", "--ode-steps", "1,3",
+                 "--candidates", "8", "--json", str(path)]) == 0
+    rep = json.loads(path.read_text())
+    for kind in ("transition", "observation"):
+        r = rep[kind]
+        assert set(r["diffusion_by_ode_steps"]) == {"1", "3"}
+        assert {"simulator_floor", "distilled_float32", "distilled_bfloat16", "ode_steps_needed"} <= set(r)
+    assert 0 <= rep["likelihood"]["top1_observation_learned"] <= 1
+    assert rep["likelihood"]["top1_observation_exact"] > 0.8
+    bench = trained / "bench.json"
+    assert main(["bench", "samplers", str(trained / "m"), "--batch-sizes", "64,128", "--ode-steps", "3",
+                 "--repeats", "2", "--json", str(bench)]) == 0
+    b = json.loads(bench.read_text())
+    for k in ("transition_distilled_samples_per_s", "transition_diffusion_samples_per_s", "transition_speedup",
+              "observation_distilled_samples_per_s", "observation_diffusion_samples_per_s", "observation_speedup",
+              "ode_steps", "batch_size", "transition_distilled_samples_per_s_bfloat16"):
+        assert k in b
+    assert b["ode_steps"] == 3 and b["batch_size"] == 128
+    # with 3 ODE steps of a same-size network, the one-step sampler is faster
+    assert b["transition_speedup"] > 1.0
+
+
+def test_bench_untrained_paper_sizes(tmp_path):
+    path = tmp_path / "b.json"
+    assert main(["bench", "samplers", "--problem", "floor-positioning", "--profile", "fast", "--batch-sizes", "256",
+                 "--ode-steps", "2", "--repeats", "2", "--json", str(path)]) == 0
+    b = json.loads(path.read_text())
+    assert b["untrained"] and b["networks"]["transition_distilled"]["width"] == 256
+    assert main(["bench", "samplers"]) == 2

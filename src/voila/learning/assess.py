@@ -132,25 +132,28 @@ def likelihood_quality(model: LearnedWorldModel, true: WorldModel, held: Dataset
         out[f"top1_observation_{name}"] = float((L.argmax(dim=2) == eye).double().mean())  # true o among B obs
         out[f"top1_state_{name}"] = float((L.argmax(dim=1) == eye).double().mean())  # true s' among B states
     # local (hard) candidates: B - 1 states near the true one, their simulated observations
-    s_true, a_true, o_true = s2[:, 0], a[:, 0], o[:, 0]
-    noise = local_radius * torch.randn(G, B, S, generator=g)
+    GL = min(len(held), 8 * G)
+    lp = torch.randperm(len(held), generator=g)[:GL]
+    s_true, a_true, o_true = held.next_states[lp], held.actions[lp], held.observations[lp]
+    noise = local_radius * torch.randn(GL, B, S, generator=g)
     noise[:, 0] = 0
     s_loc = s_true[:, None] + noise
-    a_loc = a_true[:, None].expand(G, B)
+    a_loc = a_true[:, None].expand(GL, B)
     with unchecked():
         o_loc = true.sample_observations(s_loc.reshape(-1, S).double(), a_loc.reshape(-1), generator=g)
-    o_loc = o_loc.to(o.dtype).reshape(G, B, *obs_shape)
+    o_loc = o_loc.to(o.dtype).reshape(GL, B, *obs_shape)
     o_loc[:, 0] = o_true
     for name, wm in (("learned", model), ("exact", true)):
         s_f = s_loc.to(torch.float64 if wm is true else torch.float32)
-        by_state = scores(wm, s_f, a_loc, o_true[:, None].expand(G, B, *obs_shape))  # l(s_loc_j, a, o_true)
-        by_obs = scores(wm, s_f[:, :1].expand(G, B, S), a_loc, o_loc)  # l(s_true, a, o_loc_j)
+        by_state = scores(wm, s_f, a_loc, o_true[:, None].expand(GL, B, *obs_shape))  # l(s_loc_j, a, o_true)
+        by_obs = scores(wm, s_f[:, :1].expand(GL, B, S), a_loc, o_loc)  # l(s_true, a, o_loc_j)
         out[f"local_top1_state_{name}"] = float((by_state.argmax(dim=1) == 0).double().mean())
         out[f"local_top1_observation_{name}"] = float((by_obs.argmax(dim=1) == 0).double().mean())
         if name == "learned":
             learned_local = by_state
         else:
             exact_local = by_state
+    out["local_groups"] = GL
     out["local_radius"] = local_radius
     # correlation with the exact log-likelihood over candidate states for one observation
     learned_rand = pairs(model).transpose(1, 2)  # [G, j=obs, i=state] -> per observation, over states

@@ -86,13 +86,14 @@ class TrainConfig:
 
 PAPER = TrainConfig(
     profile="paper",
-    transition_diffusion=ComponentConfig(width=1024, num_layers=5, steps=20000, batch_size=1024, lr=3e-4, amp=True),
-    transition_distilled=ComponentConfig(width=1024, num_layers=4, steps=10000, batch_size=1024, lr=3e-4, amp=True),
-    observation_diffusion=ComponentConfig(width=512, num_layers=5, steps=20000, batch_size=1024, lr=3e-4, amp=True),
-    observation_distilled=ComponentConfig(width=1024, num_layers=4, steps=10000, batch_size=1024, lr=3e-4, amp=True),
-    likelihood=ComponentConfig(width=256, num_layers=3, steps=5000, batch_size=512, lr=3e-4, amp=True),
+    transition_diffusion=ComponentConfig(width=1024, num_layers=5, steps=6000, batch_size=1024, lr=3e-4, amp=True),
+    transition_distilled=ComponentConfig(width=1024, num_layers=4, steps=4000, batch_size=1024, lr=3e-4, amp=True),
+    observation_diffusion=ComponentConfig(width=512, num_layers=5, steps=6000, batch_size=1024, lr=3e-4, amp=True),
+    observation_distilled=ComponentConfig(width=1024, num_layers=4, steps=4000, batch_size=1024, lr=3e-4, amp=True),
+    likelihood=ComponentConfig(width=256, num_layers=3, steps=2000, batch_size=256, lr=3e-4, amp=True),
     autoencoder=ComponentConfig(width=512, num_layers=2, steps=5000, batch_size=128, lr=3e-4),
-    distill_ode_steps=50,
+    distill_ode_steps=25,
+    distill_targets_per_row=2,
 )
 
 FAST = TrainConfig(

@@ -21,6 +21,8 @@ into a state part and an observation part, see ``nets.ConditionedMLP``).
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -32,13 +34,17 @@ from voila.learning.nets import ConditionedMLP, Normalizer
 class LikelihoodModel(nn.Module):
     """l(s', a, o): ``[B, S], [B], [B, *obs_shape] -> [B]`` (unnormalised log-likelihood, float32).
 
-    ``l = MLP([s'_n; x_n; r; onehot(a)]) + sum_k q_k r_k^2`` with x = o (vectors) or z = E(s', a, o)
-    (images), and the residual ``r = (x - mu(s', a)) / sigma_r`` against the observation
-    sampler's noise-free output ``mu = f_Z(s', a, omega_Z = 0)``, sigma_r its robust (MAD)
-    spread on the training data. The residual is a preconditioning: a Gaussian around f_Z's
-    output (``q = -1/2``, the initial value) is representable exactly, so InfoNCE only has to
-    learn the corrections, and l is as sharp as the data's noise from the first step (an
-    MLP on raw normalised o must otherwise learn slopes of ~1/sigma from contrast alone).
+    ``l = MLP([s'_n; x_n; r; onehot(a)]) - sum_k q_k (nu + 1) / 2 * log(1 + r_k^2 / nu)`` with
+    x = o (vectors) or z = E(s', a, o) (images), the residual ``r = (x - mu(s', a)) / sigma_r``
+    against the observation sampler's noise-free output ``mu = f_Z(s', a, omega_Z = 0)``,
+    sigma_r its robust (MAD) spread on the training data, q > 0 learned (initially 1), nu = 4.
+    The residual is a preconditioning: a Student-t around f_Z's output is representable
+    exactly from the first step, so InfoNCE only learns corrections and l is as sharp as the
+    data's noise (an MLP on raw normalised o must learn slopes of ~1/sigma from contrast alone).
+    Student-t rather than Gaussian because f_Z is occasionally far off (next to the walls, where
+    observations jump): a Gaussian term would then score the true state at -r^2/2 ~ -10^3 and
+    the InfoNCE loss explodes; the t term still separates a 40-sigma residual by ~15 nats per
+    dimension.
     ``residual=False`` gives the paper's plain MLP on ``[s'; a; o]``.
     ``autoencoder`` (images) and ``f_Z`` are frozen references, not part of this module's state.
     """
@@ -52,7 +58,9 @@ class LikelihoodModel(nn.Module):
         self.register_buffer("resid_std", torch.ones(obs_dim))  # sigma_r
         in_dim = state_dim + obs_dim * (2 if residual else 1)
         self.net = ConditionedMLP(in_dim, num_actions, 1, width, num_layers)
-        self.quad = nn.Parameter(torch.full((obs_dim,), -0.5 if residual else 0.0), requires_grad=residual)  # q
+        self.nu = 4.0  # degrees of freedom of the Student-t residual term
+        # q = softplus(quad) > 0, initially 1 (an exact Student-t log-density up to a constant)
+        self.quad = nn.Parameter(torch.full((obs_dim,), math.log(math.e - 1) if residual else 0.0), requires_grad=residual)
         self.autoencoder = [autoencoder]  # lists: references kept out of this module's state_dict
         self.f_Z = [None]
 
@@ -100,7 +108,8 @@ class LikelihoodModel(nn.Module):
             return self.net.rest(h)[..., 0].to(torch.float32)
         _, _, w_r = self._weights()
         h = h + r.to(w_r.dtype) @ w_r.T
-        return self.net.rest(h)[..., 0].to(torch.float32) + (r.to(torch.float32) ** 2) @ self.quad.to(torch.float32)
+        t = torch.log1p(r.to(torch.float32) ** 2 / self.nu) * (-(self.nu + 1) / 2)  # log Student-t, per dimension
+        return self.net.rest(h)[..., 0].to(torch.float32) + t @ F.softplus(self.quad.to(torch.float32))
 
     def _latents(self, s_n: torch.Tensor, a: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
         ae = self.autoencoder[0]

@@ -41,6 +41,8 @@ class TrainConfig:
     autoencoder: ComponentConfig  # E, D (image observations only); width/num_layers of its MLPs
     latent_dim: int = 64  # dim of the image latent z (paper: 64)
     time_dim: int = 32  # sinusoidal features of tau fed to the denoisers
+    fourier_features: int = 0  # random Fourier features of the condition (s or s') for samplers (0 = off)
+    fourier_scale: float = 2.0  # std of their frequencies, in cycles per normalised unit
     distill_ode_steps: int = 25  # DDIM steps of the teacher when making distillation targets
     distill_targets_per_row: int = 4  # ODE targets per training row, each with a fresh omega
     distill_target_batch: int = 16384  # rows per batched ODE solve
@@ -94,6 +96,8 @@ PAPER = TrainConfig(
     autoencoder=ComponentConfig(width=512, num_layers=2, steps=5000, batch_size=128, lr=3e-4),
     distill_ode_steps=25,
     distill_targets_per_row=2,
+    fourier_features=128,
+    fourier_scale=3.0,
 )
 
 FAST = TrainConfig(
@@ -107,6 +111,8 @@ FAST = TrainConfig(
     distill_ode_steps=10,
     distill_targets_per_row=2,
     likelihood_group=4,
+    fourier_features=128,
+    fourier_scale=3.0,
 )
 
 PROFILES = {"paper": PAPER, "fast": FAST}

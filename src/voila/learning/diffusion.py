@@ -26,7 +26,7 @@ import math
 import torch
 from torch import nn
 
-from voila.learning.nets import ConditionedMLP, Normalizer, sinusoidal_embedding
+from voila.learning.nets import ConditionedMLP, FourierFeatures, Normalizer, sinusoidal_embedding
 
 COSINE_S = 0.008
 
@@ -43,15 +43,17 @@ class DiffusionSampler(nn.Module):
     Inputs and outputs of the public methods are in raw (dataset) units, float32:
     ``c [B, C]``, ``a [B]`` int64, ``x [B, D]``. The denoiser is an MLP of ``num_layers`` x ``width``
     (paper: 5 x 1024 for transitions, 5 x 512 for observations) over
-    ``[c_norm; x_tau; emb(tau); onehot(a)]``.
+    ``[phi(c_norm); x_tau; emb(tau); onehot(a)]``, phi optional Fourier features (``nets.FourierFeatures``).
     """
 
-    def __init__(self, cond_dim: int, x_dim: int, num_actions: int, width: int, num_layers: int, time_dim: int = 32):
+    def __init__(self, cond_dim: int, x_dim: int, num_actions: int, width: int, num_layers: int, time_dim: int = 32,
+                 fourier: int = 0, fourier_scale: float = 1.0):
         super().__init__()
         self.cond_dim, self.x_dim, self.num_actions, self.time_dim = cond_dim, x_dim, num_actions, time_dim
         self.cond_norm = Normalizer(cond_dim)
         self.x_norm = Normalizer(x_dim)
-        self.denoiser = ConditionedMLP(cond_dim + x_dim + time_dim, num_actions, x_dim, width, num_layers)
+        self.features = FourierFeatures(cond_dim, fourier, fourier_scale)
+        self.denoiser = ConditionedMLP(self.features.out_dim + x_dim + time_dim, num_actions, x_dim, width, num_layers)
 
     def fit_normalizers(self, c: torch.Tensor, x: torch.Tensor) -> None:
         self.cond_norm.fit(c)
@@ -60,7 +62,7 @@ class DiffusionSampler(nn.Module):
     def v(self, c_n: torch.Tensor, a: torch.Tensor, x_tau: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         """v_theta on normalised inputs: ``[B, C], [B], [B, D], [B] -> [B, D]`` (float32 out)."""
         dtype = self.denoiser.inp.weight.dtype
-        h = torch.cat([c_n, x_tau, sinusoidal_embedding(tau, self.time_dim)], dim=1).to(dtype)
+        h = torch.cat([self.features(c_n), x_tau, sinusoidal_embedding(tau, self.time_dim)], dim=1).to(dtype)
         return self.denoiser(h, a).to(torch.float32)
 
     def loss(self, c: torch.Tensor, a: torch.Tensor, x0: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -100,4 +102,5 @@ class DiffusionSampler(nn.Module):
     def config(self) -> dict:
         d = self.denoiser
         return {"cond_dim": self.cond_dim, "x_dim": self.x_dim, "num_actions": self.num_actions,
-                "width": d.width, "num_layers": d.num_layers, "time_dim": self.time_dim}
+                "width": d.width, "num_layers": d.num_layers, "time_dim": self.time_dim,
+                "fourier": self.features.num, "fourier_scale": self.features.scale}

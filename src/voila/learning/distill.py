@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from voila.learning.diffusion import DiffusionSampler
-from voila.learning.nets import ConditionedMLP, Normalizer
+from voila.learning.nets import ConditionedMLP, FourierFeatures, Normalizer
 
 
 class DistilledSampler(nn.Module):
@@ -23,12 +23,14 @@ class DistilledSampler(nn.Module):
     teacher's normalised x; de-normalisation runs in float32 whatever the net's dtype.
     """
 
-    def __init__(self, cond_dim: int, x_dim: int, num_actions: int, width: int, num_layers: int):
+    def __init__(self, cond_dim: int, x_dim: int, num_actions: int, width: int, num_layers: int,
+                 fourier: int = 0, fourier_scale: float = 1.0):
         super().__init__()
         self.cond_dim, self.x_dim, self.num_actions = cond_dim, x_dim, num_actions
         self.cond_norm = Normalizer(cond_dim)
         self.x_norm = Normalizer(x_dim)
-        self.net = ConditionedMLP(cond_dim + x_dim, num_actions, x_dim, width, num_layers)
+        self.features = FourierFeatures(cond_dim, fourier, fourier_scale, seed=1)
+        self.net = ConditionedMLP(self.features.out_dim + x_dim, num_actions, x_dim, width, num_layers)
 
     def copy_normalizers(self, teacher: DiffusionSampler) -> None:
         self.cond_norm.load_state_dict(teacher.cond_norm.state_dict())
@@ -36,14 +38,15 @@ class DistilledSampler(nn.Module):
 
     def forward_normalized(self, c_n: torch.Tensor, a: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
         dtype = self.net.inp.weight.dtype
-        return self.net(torch.cat([c_n, omega], dim=1).to(dtype), a).to(torch.float32)
+        return self.net(torch.cat([self.features(c_n), omega], dim=1).to(dtype), a).to(torch.float32)
 
     def forward(self, c: torch.Tensor, a: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
         return self.x_norm.inverse(self.forward_normalized(self.cond_norm(c.to(torch.float32)), a, omega))
 
     def config(self) -> dict:
         return {"cond_dim": self.cond_dim, "x_dim": self.x_dim, "num_actions": self.num_actions,
-                "width": self.net.width, "num_layers": self.net.num_layers}
+                "width": self.net.width, "num_layers": self.net.num_layers,
+                "fourier": self.features.num, "fourier_scale": self.features.scale}
 
 
 @torch.inference_mode()

@@ -55,6 +55,31 @@ def sinusoidal_embedding(tau: torch.Tensor, dim: int, max_period: float = 1000.0
     return torch.cat([torch.sin(angles), torch.cos(angles)], dim=1)
 
 
+class FourierFeatures(nn.Module):
+    """Random Fourier features of a normalised condition (Tancik et al. 2020): ``[B, C] -> [B, C + F]``.
+
+    ``[c; sin(2 pi c W); cos(2 pi c W)]`` with a fixed ``W [C, F/2] ~ N(0, scale^2)`` (a buffer, saved
+    with the weights). They let an MLP represent sharp changes in c (walls, where a move is
+    blocked or a distance reading jumps) that plain MLPs smooth over. ``num == 0``: identity.
+    """
+
+    def __init__(self, dim: int, num: int = 0, scale: float = 1.0, seed: int = 0):
+        super().__init__()
+        self.dim, self.num, self.scale = dim, num, scale
+        w = torch.randn(dim, num // 2, generator=torch.Generator().manual_seed(seed)) * scale
+        self.register_buffer("w", w)
+
+    @property
+    def out_dim(self) -> int:
+        return self.dim + 2 * (self.num // 2)
+
+    def forward(self, c: torch.Tensor) -> torch.Tensor:
+        if self.num == 0:
+            return c
+        proj = (2 * math.pi) * (c.to(torch.float32) @ self.w)
+        return torch.cat([c, torch.sin(proj), torch.cos(proj)], dim=1)
+
+
 class ConditionedMLP(nn.Module):
     """An MLP over ``[x; onehot(a)]``: ``x [B, in_dim], a [B] -> [B, out_dim]``.
 

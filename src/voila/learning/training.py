@@ -74,7 +74,11 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
         old = read_json(directory / "model.json")
         same_data = {k: v for k, v in (old.get("dataset_header") or {}).items() if k != "collection_time_s"} == {
             k: v for k, v in meta["dataset_header"].items() if k != "collection_time_s"}
-        if old.get("train_config") != meta["train_config"] or not same_data:
+        try:  # compare through TrainConfig so that fields added later (with defaults) match
+            same_cfg = TrainConfig.from_dict(old.get("train_config") or {}).to_dict() == meta["train_config"]
+        except TypeError:
+            same_cfg = False
+        if not same_cfg or not same_data:
             raise ValueError(f"{directory} holds a model trained with another config or dataset; "
                              "use a new --out directory (or delete this one)")
     else:

@@ -46,14 +46,15 @@ def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
     c = {}
     td, tf = cfg.transition_diffusion, cfg.transition_distilled
     od, of, lc, ac = cfg.observation_diffusion, cfg.observation_distilled, cfg.likelihood, cfg.autoencoder
-    c["transition_diffusion"] = DiffusionSampler(S, S, A, td.width, td.num_layers, cfg.time_dim)
-    c["transition_distilled"] = DistilledSampler(S, S, A, tf.width, tf.num_layers)
+    ff = {"fourier": cfg.fourier_features, "fourier_scale": cfg.fourier_scale}
+    c["transition_diffusion"] = DiffusionSampler(S, S, A, td.width, td.num_layers, cfg.time_dim, **ff)
+    c["transition_distilled"] = DistilledSampler(S, S, A, tf.width, tf.num_layers, **ff)
     ae = None
     if image:
         ae = ConvObservationAutoencoder(obs_shape, S, A, cfg.latent_dim, ac.width, ac.num_layers)
         c["autoencoder"] = ae
-    c["observation_diffusion"] = DiffusionSampler(S, x_o, A, od.width, od.num_layers, cfg.time_dim)
-    c["observation_distilled"] = DistilledSampler(S, x_o, A, of.width, of.num_layers)
+    c["observation_diffusion"] = DiffusionSampler(S, x_o, A, od.width, od.num_layers, cfg.time_dim, **ff)
+    c["observation_distilled"] = DistilledSampler(S, x_o, A, of.width, of.num_layers, **ff)
     c["likelihood"] = LikelihoodModel(S, x_o, A, lc.width, lc.num_layers, autoencoder=ae,
                                       residual=cfg.likelihood_residual)
     c["likelihood"].set_observation_sampler(c["observation_distilled"])

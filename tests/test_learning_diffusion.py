@@ -71,6 +71,7 @@ def test_diffusion_learns_the_mixture(trained):
     d_model = float(energy_distance(samples, truth).mean())
     d_floor = float(energy_distance(truth2, truth).mean())
     d_gauss = float(energy_distance(gauss, truth).mean())
+    print(f"mixture: energy distance model {d_model:.4f}, simulator floor {d_floor:.4f}, Gaussian fit {d_gauss:.4f}")
     assert d_model < 0.1, (d_model, d_floor, d_gauss)
     assert d_model < 0.25 * d_gauss, (d_model, d_gauss)
     # both modes are populated: about half of the samples on each side of the condition's centre
@@ -115,6 +116,7 @@ def test_distillation_matches_its_teacher(trained, tmp_path):
     d_student = float(energy_distance(s_out.reshape(m, k, 2), truth).mean())
     # most samples land on the teacher's own output for the same omega (a one-step map of the ODE)
     err = (s_out - t_out).norm(dim=1)
+    print(f"distillation: teacher {d_teacher:.4f}, student {d_student:.4f}, median |student - teacher| {float(err.median()):.4f}")
     assert float(err.median()) < 0.15 * SEP, float(err.median())
     assert d_student <= 1.5 * d_teacher + 0.02, (d_student, d_teacher)
     assert math.isfinite(d_student)

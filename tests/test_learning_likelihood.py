@@ -112,4 +112,5 @@ def test_info_nce_ranks_the_true_pair_first(residual, tmp_path):
     rl, re = rank(L), rank(e)
     rl, re = rl - rl.mean(1, keepdim=True), re - re.mean(1, keepdim=True)
     spearman = float(((rl * re).sum(1) / (rl.norm(dim=1) * re.norm(dim=1))).mean())
+    print(f"InfoNCE (residual={residual}): top-1 {learned:.3f} (exact {exact:.3f}, before {before:.3f}), spearman {spearman:.3f}")
     assert spearman > 0.8, spearman

@@ -1,6 +1,6 @@
 """``voila demo``: the main job on an embedded default (online planning on FloorPositioning)."""
 
-from voila.commands.evaluate import add_evaluation_options, config_from
+from voila.commands.evaluate import add_evaluation_options, apply_threads, config_from
 from voila.experiments.evaluate import evaluate, markdown_table
 from voila.planning import PLANNERS
 from voila.problems import make
@@ -17,6 +17,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> None:
+    apply_threads(args)
     problem = make(args.problem)
     print(f"VOiLA demo: {args.episodes} episodes of {args.planner} on {args.problem}, model {args.model}, "
           f"{args.planning_time} s planning per step")

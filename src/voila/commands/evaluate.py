@@ -15,6 +15,16 @@ def add_evaluation_options(parser, episodes: int, planning_time: float, planner:
     parser.add_argument("--particles", type=int, default=5000, help="particles of the agent's belief")
     parser.add_argument("--lam", type=float, default=1.0, help="lambda: temperature of the filter's weights")
     parser.add_argument("--device", default="cpu", help="torch device of the belief and the planner")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads (default: torch's; 1 is best on a shared 2-core machine)")
+
+
+def apply_threads(args) -> None:
+    """Set torch's intra-op threads from ``--threads`` when given."""
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
 
 
 def config_from(args) -> EvaluationConfig:
@@ -39,6 +49,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> None:
+    apply_threads(args)
     problem = make(args.problem)
     results = evaluate(problem, config_from(args), json_path=args.json)
     print(markdown_table(results, title=f"{args.planner} / model {args.model} on {args.problem}"))

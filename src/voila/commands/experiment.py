@@ -1,5 +1,6 @@
 """``voila experiment``: collect -> train -> evaluate on a problem, beside the perfect model."""
 
+from voila.commands.evaluate import apply_threads
 from voila.experiments.pipeline import ExperimentConfig, run_experiment
 
 
@@ -16,6 +17,7 @@ def add_experiment_options(parser, defaults: ExperimentConfig) -> None:
     parser.add_argument("--particles", type=int, default=defaults.num_particles, help="belief particles")
     parser.add_argument("--lam", type=float, default=defaults.lam, help="lambda of the filter")
     parser.add_argument("--device", default=defaults.device, help="torch device")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
 
 
 def config_from(args, problem: str) -> ExperimentConfig:
@@ -34,6 +36,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> None:
+    apply_threads(args)
     results = run_experiment(config_from(args, args.problem), args.out)
     print(results["markdown"])
     print(f"results in {args.out}/results.json, results.csv, results.md; figures belief_evolution.png, learning_curves.png")

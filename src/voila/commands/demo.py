@@ -2,10 +2,9 @@
 
 from voila.commands.evaluate import add_evaluation_options, apply_threads, config_from
 from voila.experiments.evaluate import evaluate, markdown_table
-from voila.planning import PLANNERS
 from voila.problems import make
 
-DEFAULT_PLANNER = "vopp" if "vopp" in PLANNERS else "greedy"
+DEFAULT_PLANNER = "vopp"
 
 
 def register(subparsers) -> None:

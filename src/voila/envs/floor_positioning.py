@@ -11,6 +11,7 @@ All computations run in the dtype and on the device of the input states.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -36,8 +37,12 @@ TRUE_GOALS = ((2.0, 0.25), (0.0, 0.75))
 FALSE_GOALS = ((0.0, 0.25), (2.0, 0.75))
 
 
+@functools.lru_cache(maxsize=64)
 def action_deltas(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    """The displacement of each action: ``[9, 2]``, row k = 0.05 * ((k % 3) - 1, (k // 3) - 1)."""
+    """The displacement of each action: ``[9, 2]``, row k = 0.05 * ((k % 3) - 1, (k // 3) - 1).
+
+    Cached per (dtype, device), like the other constant tables here: callers must not write to it.
+    """
     k = torch.arange(NUM_ACTIONS, device=device)
     return torch.stack([(k % 3) - 1, (k // 3) - 1], dim=1).to(dtype) * STEP
 
@@ -52,8 +57,13 @@ def goal_centres(lower_floor: torch.Tensor, goals: Sequence[Sequence[float]], li
 
     ``goals`` is ((x, y) of the lower floor's goal, (x, y) of the upper floor's goal).
     """
-    lower_goal, upper_goal = (torch.tensor(g, dtype=like.dtype, device=like.device) for g in goals)
+    lower_goal, upper_goal = _goal_table(tuple(map(tuple, goals)), like.dtype, like.device)
     return torch.where(lower_floor[:, None], lower_goal, upper_goal)
+
+
+@functools.lru_cache(maxsize=64)
+def _goal_table(goals: tuple, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return torch.tensor(goals, dtype=dtype, device=device)
 
 
 def in_goal(points: torch.Tensor, lower_floor: torch.Tensor, goals: Sequence[Sequence[float]]) -> torch.Tensor:
@@ -66,41 +76,36 @@ def in_goal(points: torch.Tensor, lower_floor: torch.Tensor, goals: Sequence[Seq
     return dist_sq + GOAL_EPS <= GOAL_RADIUS_SQ
 
 
-def _walls(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    walls = torch.tensor(SHORT_WALLS, dtype=dtype, device=device)
-    return walls[:, 0], walls[:, 1], walls[:, 2]
-
-
 def next_states_of(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """The deterministic transition: ``[B, 2], [B] -> [B, 2]``.
 
     A move is blocked (state unchanged) if its end point leaves the arena, crosses the middle
     wall, or crosses a short wall's x while the start or end y lies strictly inside that wall's
     band; a move whose end point is in the true goal of the robot's floor is never blocked.
+    (The loop runs over the 4 walls, each test on [B] against Python constants: broadcasting
+    [B, 4] comparisons is several times slower on CPU.)
     """
     attempted = states + action_deltas(states.dtype, states.device)[actions]
-    cx, cy = states[:, 0], states[:, 1]
-    nx, ny = attempted[:, 0], attempted[:, 1]
+    cx, cy = states.t().contiguous()  # contiguous columns: strided comparisons are slower
+    nx, ny = attempted.t().contiguous()
     blocked = (nx < 0) | (nx > ARENA_WIDTH) | (ny < 0) | (ny > ARENA_HEIGHT)
     blocked |= ((cy <= MIDDLE_WALL_Y) & (ny > MIDDLE_WALL_Y)) | ((cy >= MIDDLE_WALL_Y) & (ny < MIDDLE_WALL_Y))
-    wx, lo, hi = _walls(states.dtype, states.device)
-    cx_, cy_, nx_, ny_ = cx[:, None], cy[:, None], nx[:, None], ny[:, None]
-    crosses_x = ((cx_ <= wx) & (nx_ > wx)) | ((cx_ >= wx) & (nx_ < wx))
-    in_band = ((lo < cy_) & (cy_ < hi)) | ((lo < ny_) & (ny_ < hi))
-    blocked |= (crosses_x & in_band).any(dim=1)
+    for wx, lo, hi in SHORT_WALLS:
+        crosses_x = ((cx <= wx) & (nx > wx)) | ((cx >= wx) & (nx < wx))
+        in_band = ((cy > lo) & (cy < hi)) | ((ny > lo) & (ny < hi))
+        blocked |= crosses_x & in_band
     passes = ~blocked | in_goal(attempted, on_lower_floor(states), TRUE_GOALS)
     return torch.where(passes[:, None], attempted, states)
 
 
 def observation_means(states: torch.Tensor) -> torch.Tensor:
     """Noise-free readings [left, down, right, up] of ``states [B, 2] -> [B, 4]`` (strict tests)."""
-    x, y = states[:, 0], states[:, 1]
-    wx, lo, hi = _walls(states.dtype, states.device)
-    x_, y_ = x[:, None], y[:, None]
-    in_band = (lo < y_) & (y_ < hi)
-    inf = torch.tensor(math.inf, dtype=states.dtype, device=states.device)
-    left = torch.minimum(x, torch.where(in_band & (x_ > wx), x_ - wx, inf).amin(dim=1))
-    right = torch.minimum(ARENA_WIDTH - x, torch.where(in_band & (x_ < wx), wx - x_, inf).amin(dim=1))
+    x, y = states.t().contiguous()
+    left, right = x, ARENA_WIDTH - x
+    for wx, lo, hi in SHORT_WALLS:
+        in_band = (y > lo) & (y < hi)
+        left = torch.where(in_band & (x > wx), torch.minimum(left, x - wx), left)
+        right = torch.where(in_band & (x < wx), torch.minimum(right, wx - x), right)
     under_middle_wall = (x > 0) & (x < ARENA_WIDTH)
     down = torch.where(under_middle_wall & (y > MIDDLE_WALL_Y), torch.minimum(y, y - MIDDLE_WALL_Y), y)
     up = torch.where(

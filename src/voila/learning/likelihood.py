@@ -1,12 +1,15 @@
 """The contrastive likelihood l(s', a, o) (the paper's "Likelihood Model", L_likelihood).
 
 l is an MLP (paper: 3 hidden layers of 256, scalar output) over ``[s'_norm; x_n; r; onehot(a)]``
-plus a quadratic term in the residual r (see :class:`LikelihoodModel`); particle weights are
-``exp(l / lambda)`` (lambda is the filter's / planner's temperature). x is the observation for
-vector observations, and for images the latent ``z = E(s', a, o)`` of the frozen autoencoder,
-computed with the *same* s' that is being scored. So every image is scored the same way, whether it comes from the simulator or
-from the learned observation sampler (which decodes its latent to an image, see
-``world_model.py``): image -> frozen E with the hypothesised s' -> l.
+plus a Student-t term in the residual r of x against f_Z's output (see :class:`LikelihoodModel`);
+particle weights are ``exp(l / lambda)`` (lambda is the filter's / planner's temperature).
+x is the observation for vector observations, and for images the latent ``z = E(s', a, o)`` of
+the frozen autoencoder, computed with the *same* s' that is being scored. So every image is
+scored the same way, whether it comes from the simulator or from the learned observation
+sampler (which decodes its latent z to a uint8 image, see ``world_model.py``):
+image -> frozen E(s', a, .) with the hypothesised s' -> l. A planner that wants to skip the
+decode can score a latent z directly with l only for the state that produced it; for any other
+state the image must be decoded and re-encoded with that state (not done here).
 
 Training: InfoNCE over all B x B pairs of a batch ``{(s'_i, a_i, o_i)}``, logits
 ``L[i, j] = l(s'_i, a_i, o_j)``. The paper normalises each row over observations j; its

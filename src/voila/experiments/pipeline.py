@@ -65,6 +65,7 @@ class ExperimentConfig:
     num_particles: int = 5000  # particles of the agent's belief
     lam: float = 1.0  # lambda of the SIR filter (and of the planner's branch weights)
     device: str = "cpu"  # where the models, belief and planner run
+    train_override: str = ""  # JSON merged into the training profile, e.g. '{"likelihood": {"steps": 100}}'
 
 
 def _dataset(cfg: ExperimentConfig, directory: Path):
@@ -152,7 +153,10 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path) -> dict:
     problem = make(cfg.problem)
     data = _dataset(cfg, out / "data")
     model_dir = out / "model"
-    training = train_world_model(data, model_dir, PROFILES[cfg.profile].replace(seed=cfg.seed), data_dir=str(out / "data"))
+    train_cfg = PROFILES[cfg.profile].replace(seed=cfg.seed)
+    if cfg.train_override:
+        train_cfg = train_cfg.override(json.loads(cfg.train_override)).replace(profile=f"{cfg.profile}+override")
+    training = train_world_model(data, model_dir, train_cfg, data_dir=str(out / "data"))
     learned = load_world_model(model_dir, device=cfg.device)
     transitions = f"{cfg.transitions / 1000:g}K"
     collection_time = data.header["collection_time_s"]

@@ -1,0 +1,40 @@
+import json
+
+import pytest
+
+from voila.experiments.pipeline import ExperimentConfig, run_experiment
+
+TINY = json.dumps({name: {"width": 32, "num_layers": 2, "steps": 40, "batch_size": 64, "warmup_steps": 5}
+                   for name in ["transition_diffusion", "transition_distilled", "observation_diffusion",
+                                "observation_distilled", "likelihood"]})
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_experiment_runs_resumes_and_reports(tmp_path):
+    cfg = ExperimentConfig(transitions=3000, episodes=2, variant_episodes=1, planning_time_s=0.01, planner="greedy",
+                           num_particles=100, train_override=TINY)
+    first = run_experiment(cfg, tmp_path)
+    results = json.loads((tmp_path / "results.json").read_text())
+    for model in ("learned", "true_model"):
+        for key in ("success_rate", "discounted_return_mean", "discounted_return_se", "episodes"):
+            assert key in results[model]
+        assert results[model]["episodes"] == 2
+    for key in ("num_transitions", "collection_time_s", "training_time_s"):
+        assert key in results
+    assert results["num_transitions"] == 3000 and results["variant"]["learned"]["episodes"] == 1
+    table = (tmp_path / "results.md").read_text()
+    assert "| success rate (%) |" in table and "paper recurrent SAC" in table and "swapped goals" in table
+    assert (tmp_path / "results.csv").read_text().startswith("metric,")
+    for figure in ("belief_evolution.png", "learning_curves.png"):
+        assert (tmp_path / figure).stat().st_size > 10_000
+    # interrupted during the learned-model evaluation: the summary is gone, one episode is logged
+    (tmp_path / "results.json").unlink()
+    (tmp_path / "eval_learned.json").unlink()
+    log = tmp_path / "eval_learned.json.episodes.jsonl"
+    log.write_text("\n".join(log.read_text().splitlines()[:2]) + "\n")
+    second = run_experiment(cfg, tmp_path)
+    untimed = lambda r: {k: v for k, v in r.items() if k != "planning_time_per_step_mean"}  # noqa: E731
+    assert untimed(second["learned"]) == untimed(first["learned"])  # same seeds, same numbers on CPU
+    assert untimed(second["true_model"]) == untimed(first["true_model"])
+    with pytest.raises(ValueError, match="holds another dataset"):
+        run_experiment(ExperimentConfig(transitions=2000, train_override=TINY), tmp_path)

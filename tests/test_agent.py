@@ -99,3 +99,14 @@ def test_cli_errors_name_the_problem(capsys):
 def test_console_script_lists_envs():
     out = subprocess.run([sys.executable, "-m", "voila.cli", "envs"], capture_output=True, text=True, check=True).stdout
     assert "floor-positioning\tvoila/FloorPositioning-v0" in out
+
+
+def test_model_fingerprint_changes_when_the_model_is_retrained(tmp_path):
+    from voila.experiments.evaluate import model_fingerprint
+
+    (tmp_path / "model.json").write_text('{"step": 1}')
+    before = model_fingerprint(str(tmp_path))
+    assert model_fingerprint(str(tmp_path)) == before
+    (tmp_path / "model.json").write_text('{"step": 2}')
+    assert model_fingerprint(str(tmp_path)) != before
+    assert model_fingerprint("true") == "true"

@@ -1,13 +1,15 @@
 """``voila evaluate``: N episodes of a planner, summary JSON and a Markdown table."""
 
 from voila.experiments.evaluate import EvaluationConfig, evaluate, markdown_table
+from voila.baselines import AGENTS
 from voila.planning import PLANNERS
 from voila.problems import make
 
 
 def add_evaluation_options(parser, episodes: int, planning_time: float, planner: str) -> None:
     """The options shared by every command that runs episodes."""
-    parser.add_argument("--planner", default=planner, help=f"planner name ({', '.join(sorted(PLANNERS))})")
+    names = ", ".join(sorted(PLANNERS) + sorted(AGENTS))
+    parser.add_argument("--planner", default=planner, help=f"planner ({names}; rsac needs --model RUN_DIR)")
     parser.add_argument("--model", default="true", help="'true' (the simulator's model) or a learned model directory")
     parser.add_argument("--episodes", type=int, default=episodes, help="number of test runs")
     parser.add_argument("--planning-time", type=float, default=planning_time, help="planning seconds per step")

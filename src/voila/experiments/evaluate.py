@@ -7,6 +7,7 @@ the summary JSON is written only once every episode is done.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -48,6 +49,18 @@ def resolve_world_model(problem: Problem, model: str, device: str = "cpu") -> Wo
     from voila.learning import load_world_model
 
     return load_world_model(model, device=device)
+
+
+def model_fingerprint(model: str) -> str:
+    """A digest of a model directory's JSON files (configs, training summaries, checkpoint
+    pointers), so that an evaluation log of a retrained model is not resumed as if it were the
+    same model; ``"true"`` for the simulator's model."""
+    if model == "true":
+        return "true"
+    digest = hashlib.sha256()
+    for path in sorted(Path(model).glob("*.json")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:16]
 
 
 def summarize(episodes: list[dict]) -> dict:
@@ -103,7 +116,7 @@ def evaluate(
     run_agent = episode_runner(problem, config.planner, config.model)  # None for a belief planner
     if run_agent is None:
         world_model = world_model or resolve_world_model(problem, config.model, config.device)
-    header = {"problem": problem.name, **asdict(config)}
+    header = {"problem": problem.name, **asdict(config), "model_fingerprint": model_fingerprint(config.model)}
     done: list[dict] = []
     log_path = Path(str(json_path) + ".episodes.jsonl") if json_path else None
     if log_path is not None:

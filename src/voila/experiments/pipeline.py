@@ -57,6 +57,8 @@ class ExperimentConfig:
     problem: str = "floor-positioning"  # problem name
     profile: str = "fast"  # training profile ("paper" or "fast")
     transitions: int = 50_000  # offline transitions collected with the uniform policy
+    collect_envs: int = 50  # parallel random-policy episodes while collecting
+    collect_episode_length: int = 1000  # steps per collected episode (long ones reach the arena's edges)
     seed: int = 0  # seed of collection and training; test run i uses seed + i
     episodes: int = 100  # test runs per model
     variant_episodes: int = 20  # test runs per model on the task variant (0: skip)
@@ -84,7 +86,8 @@ def _dataset(cfg: ExperimentConfig, directory: Path):
         raise ValueError(f"{directory} holds another dataset ({header.get('problem')}, "
                          f"{header.get('num_transitions')} transitions, seed {header.get('seed')}); use a new --out")
     problem = make(cfg.problem)
-    data = collect(problem.world_model, problem.task, cfg.transitions, seed=cfg.seed, problem=cfg.problem)
+    data = collect(problem.world_model, problem.task, cfg.transitions, seed=cfg.seed, num_envs=cfg.collect_envs,
+                   episode_length=cfg.collect_episode_length, problem=cfg.problem)
     save_dataset(data, directory)
     print(f"data: {cfg.transitions} transitions in {data.header['collection_time_s']:.2f} s -> {directory}")
     return data

@@ -48,6 +48,14 @@ class EpisodeResult:
         times = [s.planner_info.get("time_s", 0.0) for s in self.steps]
         return sum(times) / max(len(times), 1)
 
+    def append(self, record: StepRecord, discount: float, success: bool) -> None:
+        """Add a step: its reward enters the returns with gamma^t = ``discount``; ``success``
+        marks a terminal step that completed the task."""
+        self.steps.append(record)
+        self.discounted_return += discount * record.reward
+        self.undiscounted_return += record.reward
+        self.success = self.success or success
+
     def totals(self) -> dict:
         """The episode's totals as a dict."""
         return {
@@ -111,14 +119,11 @@ def run_episode(
             belief={**belief.summary(), **{k: v for k, v in belief.info.items()}},
             particles=belief.particles.tolist() if record_particles else None,
         )
-        result.steps.append(record)
+        result.append(record, discount, terminal and bool(task.is_success(next_state)[0]))
         if on_step is not None:
             on_step(record)
-        result.discounted_return += discount * reward
-        result.undiscounted_return += reward
         discount *= task.discount
         state = next_state
         if terminal:
-            result.success = bool(task.is_success(next_state)[0])
             break
     return result

@@ -80,25 +80,21 @@ def run_agent_episode(problem: Problem, policy: RSACPolicy, seed: int = 0, max_s
         terminal = bool(task.is_terminal(next_state)[0])
         observation = simulator.sample_observations(next_state, actions, generator=sim_generator)
         policy.observe_reward(reward)
-        result.steps.append(
-            StepRecord(
-                t=t,
-                state=state[0].tolist(),
-                action=action,
-                next_state=next_state[0].tolist(),
-                observation=observation[0].tolist(),
-                reward=reward,
-                terminal=terminal,
-                planner_info={"time_s": inference_s},
-                belief={},
-            )
+        record = StepRecord(
+            t=t,
+            state=state[0].tolist(),
+            action=action,
+            next_state=next_state[0].tolist(),
+            observation=observation[0].tolist(),
+            reward=reward,
+            terminal=terminal,
+            planner_info={"time_s": inference_s},
+            belief={},
         )
-        result.discounted_return += discount * reward
-        result.undiscounted_return += reward
+        result.append(record, discount, terminal and bool(task.is_success(next_state)[0]))
         discount *= task.discount
         state = next_state
         if terminal:
-            result.success = bool(task.is_success(next_state)[0])
             break
     return result
 

@@ -96,11 +96,7 @@ def _dataset(cfg: ExperimentConfig, directory: Path):
 def _evaluation(cfg: ExperimentConfig, problem, model: str, path: Path, episodes: int, world_model=None) -> dict:
     config = EvaluationConfig(planner=cfg.planner, model=model, episodes=episodes, planning_time_s=cfg.planning_time_s,
                               seed=cfg.seed, num_particles=cfg.num_particles, lam=cfg.lam, device=cfg.device)
-    if path.exists():
-        saved = json.loads(path.read_text())
-        if saved.get("config", {}).get("episodes") == episodes and saved.get("episodes") == episodes:
-            print(f"evaluation: reusing {path}")
-            return saved
+    # evaluate() resumes from the episode log when config and model fingerprint match
     return evaluate(problem, config, json_path=path, world_model=world_model)
 
 

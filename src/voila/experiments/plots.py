@@ -41,17 +41,10 @@ def plot_belief_evolution(
             ax.plot(trajectory[: t + 1, 0], trajectory[: t + 1, 1], color="k", lw=0.8)
             ax.plot(*trajectory[t, :2], marker="*", color="k", markersize=8)
         ax.set_title(f"t = {t}", fontsize=9)
-    for ax in list(axes.flat)[len(frames):]:
-        ax.axis("off")
     outcome = "success" if result.success else "failure"
     fig.suptitle(title or f"{problem.name}: belief evolution ({outcome}, {result.num_steps} steps, "
                  f"discounted return {result.discounted_return:.1f})", fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, axes, len(frames), path)
 
 
 def plot_learning_curves(model_dir: str | Path, path: str | Path) -> Path:
@@ -80,7 +73,14 @@ def plot_learning_curves(model_dir: str | Path, path: str | Path) -> Path:
         ax.set_xlabel("step")
         ax.set_ylabel("loss")
         ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(logs):]:
+    return _save(fig, axes, len(logs), path)
+
+
+def _save(fig, axes, used: int, path: str | Path) -> Path:
+    """Hide the grid's unused panels, lay out, write a PNG (folders created), close."""
+    import matplotlib.pyplot as plt
+
+    for ax in list(axes.flat)[used:]:
         ax.axis("off")
     fig.tight_layout()
     path = Path(path)

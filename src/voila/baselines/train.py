@@ -336,6 +336,7 @@ def write_curve(curve: list[dict], run_dir: str | Path, title: str = "") -> tupl
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     x = [row["transitions"] for row in curve]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -346,8 +347,10 @@ def write_curve(curve: list[dict], run_dir: str | Path, title: str = "") -> tupl
     ax2.plot(x, mean, marker=".")
     ax2.fill_between(x, mean - se, mean + se, alpha=0.3)
     ax2.set(xlabel="environment transitions", ylabel="avg total discounted reward")
+    thousands = matplotlib.ticker.FuncFormatter(lambda v, _: f"{v / 1000:g}K")
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3)
+        ax.xaxis.set_major_formatter(thousands)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

@@ -1,29 +1,42 @@
-"""``voila demo``: the main job on an embedded default (online planning on FloorPositioning)."""
+"""``voila demo``: the main job on an embedded default: the whole method, short.
 
-from voila.commands.evaluate import add_evaluation_options, apply_threads, config_from
-from voila.experiments.evaluate import evaluate, markdown_table
-from voila.problems import make
+Collect 50K random-policy transitions, train the ``fast`` profile with shortened schedules, and
+plan with VOPP on the learned model for a few test runs, beside the same planner on the
+simulator's true model. A few minutes on a 2-core CPU; ``voila experiment`` runs the full thing.
+"""
 
-DEFAULT_PLANNER = "vopp"
+import json
+
+from voila.commands.evaluate import apply_threads
+from voila.commands.experiment import add_experiment_options, config_from
+from voila.experiments.pipeline import ExperimentConfig, run_experiment
+
+# Shortened training schedules (a quarter of ``fast``): enough for the learned model to plan.
+DEMO_TRAINING = {
+    "transition_diffusion": {"steps": 1000},
+    "transition_distilled": {"steps": 1000},
+    "observation_diffusion": {"steps": 1000},
+    "observation_distilled": {"steps": 1000},
+    "likelihood": {"steps": 200},
+}
+DEMO = ExperimentConfig(episodes=5, variant_episodes=0, planning_time_s=0.5, train_override=json.dumps(DEMO_TRAINING))
+FULL_COMMAND = ("voila experiment floor-positioning --profile fast --out runs/exp-fast --threads 1   "
+                "# 100 test runs per model at 1 s a step, about an hour")
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("demo", help="online planning demo on FloorPositioning (the main job)")
-    add_evaluation_options(parser, episodes=3, planning_time=1.0, planner=DEFAULT_PLANNER)
-    parser.add_argument("--problem", default="floor-positioning", help="problem name")
-    parser.add_argument("--json", default=None, help="write the summary here")
+    parser = subparsers.add_parser("demo", help="the main job: the whole method on FloorPositioning, short")
+    parser.add_argument("--out", default="runs/demo", help="demo directory (resumed if it exists)")
+    add_experiment_options(parser, DEMO)
     parser.set_defaults(func=run)
 
 
 def run(args) -> None:
     apply_threads(args)
-    problem = make(args.problem)
-    print(f"VOiLA demo: {args.episodes} episodes of {args.planner} on {args.problem}, model {args.model}, "
-          f"{args.planning_time} s planning per step")
-    results = evaluate(problem, config_from(args), json_path=args.json)
-    for e in results["per_episode"]:
-        print(f"episode {e['index']}: success={e['success']} steps={e['steps']} "
-              f"discounted return={e['discounted_return']:.1f}")
-    print(markdown_table(results, title=f"{args.planner} on {args.problem}"))
-    print("Full evaluation: voila evaluate floor-positioning --planner vopp --model true --episodes 100 "
-          "--planning-time 1.0 --seed 0 --json results/vopp_true.json")
+    cfg = config_from(args, "floor-positioning", train_override=DEMO.train_override)
+    print(f"VOiLA demo: collect {cfg.transitions} transitions, train the {cfg.profile} profile (shortened), "
+          f"then {cfg.episodes} test runs per model at {cfg.planning_time_s} s planning per step -> {args.out}")
+    results = run_experiment(cfg, args.out)
+    print(results["markdown"])
+    print(f"figures: {args.out}/belief_evolution.png, {args.out}/learning_curves.png")
+    print(f"the full experiment: {FULL_COMMAND}")

@@ -133,7 +133,7 @@ def evaluate(
         if run_agent is not None:
             result = run_agent(seed)
         else:
-            planner = make_planner(config.planner, problem.task, world_model, seed=seed)
+            planner = make_planner(config.planner, problem.task, world_model, seed=seed, lam=config.lam)
             generator = torch.Generator(config.device).manual_seed(seed + 2)
             belief = problem.initial_belief(config.num_particles, generator=generator, device=config.device)
             result = run_episode(

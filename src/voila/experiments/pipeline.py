@@ -187,7 +187,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path) -> dict:
         variant_md = f"\n\nTask variant ({variant_name}: {options}):\n\n" + variant_md
 
     # figures: one learned-model episode with its particles, and the training losses
-    planner = make_planner(cfg.planner, problem.task, learned, seed=cfg.seed)
+    planner = make_planner(cfg.planner, problem.task, learned, seed=cfg.seed, lam=cfg.lam)
     belief = problem.initial_belief(cfg.num_particles, generator=torch.Generator(cfg.device).manual_seed(cfg.seed + 2),
                                     device=cfg.device)
     episode = run_episode(problem, planner, learned, belief, planning_time_s=cfg.planning_time_s,

@@ -18,6 +18,8 @@ Belief nodes:
   produced it (the branch's reference particle).
 - ``scratch [Nb]`` int64: work space of the backup (which position stands for a node).
 - ``psi [Nb, A]``: preferences Psi(b, a); entries of unexpanded actions hold the prior.
+- ``action_rank [Nb, A]`` int64: a random permutation of the actions per node, the order in which
+  action progressive widening opens them.
 
 Action nodes (columns):
 
@@ -66,6 +68,7 @@ class BeliefTree:
             "state": ((state_dim,), dtype),
             "scratch": ((), i64),
             "psi": (a, dtype),
+            "action_rank": (a, i64),
             "action_visits": (a, f64),
             "action_return": (a, f64),
             "num_children": (a, i64),
@@ -106,7 +109,12 @@ class BeliefTree:
             self.tables[name] = new
 
     def new_nodes(
-        self, n: int, parent: torch.Tensor, obs: torch.Tensor | None = None, state: torch.Tensor | None = None
+        self,
+        n: int,
+        parent: torch.Tensor,
+        obs: torch.Tensor | None = None,
+        state: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
     ) -> slice:
         """Append ``n`` empty belief nodes under action nodes ``parent [n]`` (flat ids); returns
         their rows. ``obs [n, *obs_shape]`` and ``state [n, S]``: the branch observations and the
@@ -121,6 +129,8 @@ class BeliefTree:
         for name in ("num_children", "child_start", "child_capacity"):
             t[name][rows] = 0
         t["parent"][rows] = parent
+        keys = torch.rand(n, self.num_actions, generator=generator, device=self.device)
+        t["action_rank"][rows] = keys.argsort(dim=1).argsort(dim=1)
         if obs is not None:
             t["obs"][rows] = obs
         if state is not None:

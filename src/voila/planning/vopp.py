@@ -88,6 +88,9 @@ class VOPPConfig:
     alpha_o: float = 0.25  # alpha_o: PW exponent
     lam: float = 1.0  # lambda: temperature dividing log-likelihoods when resampling at a branch
     num_candidates: int = 4  # K >= 2: candidate successor states per joining simulation
+    reference_weight: float = 1.0  # weight of the branch's reference state against one group member
+    k_a: float = 1.0  # k_a: action PW lets simulations at b choose among ceil(k_a N(b)^alpha_a) actions
+    alpha_a: float = 0.5  # alpha_a: action PW exponent (k_a >= |A| turns action PW off)
     leaf_value: str = "heuristic"  # "heuristic" (the task's, 0 if it has none) or "zero"
     max_simulations: int | None = None  # stop after this many simulations (None: time budget only)
     device: str | None = None  # torch device of the search; None: the belief's device
@@ -104,6 +107,8 @@ class VOPPConfig:
             (self.k_o > 0 and self.alpha_o > 0, f"k_o and alpha_o must be > 0, got {self.k_o}, {self.alpha_o}"),
             (self.lam > 0, f"lambda must be > 0, got {self.lam}"),
             (self.num_candidates >= 2, f"num_candidates must be >= 2, got {self.num_candidates}"),
+            (self.reference_weight > 0, f"reference_weight must be > 0, got {self.reference_weight}"),
+            (self.k_a > 0 and self.alpha_a >= 0, f"k_a must be > 0 and alpha_a >= 0, got {self.k_a}, {self.alpha_a}"),
             (self.leaf_value in ("heuristic", "zero"), f"leaf_value must be 'heuristic' or 'zero', got {self.leaf_value!r}"),
             (self.max_simulations is None or self.max_simulations >= 1, "max_simulations must be >= 1 or None"),
             (self.dtype.is_floating_point, f"dtype must be a float dtype, got {self.dtype}"),
@@ -281,8 +286,13 @@ class VOPP(Planner):
         generator, device = self._generator, nodes.device
         tree.reserve(n)
 
-        # Act from the reference policy softmax(eta Psi(b, .)), then step the model.
-        actions = self._sample_actions(tree["psi"].index_select(0, nodes) * cfg.eta)
+        # Act from the reference policy softmax(eta Psi(b, .)) over the actions PW opens, then step.
+        logits = tree["psi"].index_select(0, nodes) * cfg.eta
+        if cfg.k_a < self.num_actions:
+            opened = torch.ceil(cfg.k_a * tree["visits"].index_select(0, nodes) ** cfg.alpha_a).clamp_(min=1)
+            closed = tree["action_rank"].index_select(0, nodes) >= opened[:, None]
+            logits = logits.masked_fill_(closed, -torch.inf)
+        actions = self._sample_actions(logits)
         next_states = wm.sample_next_states(states, actions, generator=generator)
         rewards = task.reward(states, actions, next_states)
         going_on = active & ~task.is_terminal(next_states)
@@ -317,7 +327,7 @@ class VOPP(Planner):
         created_states = next_states.index_select(0, created)
         # Only the simulations that open a branch need an observation: o ~ Z(s', a).
         observations = wm.sample_observations(created_states, actions.index_select(0, created), generator=generator)
-        tree.new_nodes(created.numel(), created_under, observations, created_states)
+        tree.new_nodes(created.numel(), created_under, observations, created_states, generator)
         slots = (block_start + old_children + rank).index_select(0, created)
         tree.child_pool.index_copy_(0, slots, new_ids.index_select(0, created))
         tree.flat("num_children").index_copy_(0, created_under, children.index_select(0, created))
@@ -385,6 +395,7 @@ class VOPP(Planner):
         log_weight = torch.nan_to_num(log_lik.to(cfg.dtype), nan=-torch.inf) / cfg.lam
         # The K - 1 group candidates each stand for group_size / (K - 1) members of the group.
         log_weight[:, 1:] += torch.log(group_size.to(cfg.dtype) / (k - 1))[:, None]
+        log_weight[:, 0] += math.log(cfg.reference_weight)
         uniform = torch.rand(num, k, generator=generator, device=device, dtype=cfg.dtype)
         choice = torch.argmax(log_weight - torch.log(-torch.log(uniform)), dim=1)
         return candidates[torch.arange(num, device=device), choice]

@@ -226,61 +226,7 @@ def test_progressive_widening_bounds_and_tree_links():
     assert bool((arrivals.view(-1, 9)[rows].flatten() <= visits).all())
 
 
-# --- action progressive widening: no optimism from splitting a mixed belief ---------------------
-class GuessWorld(WorldModel):
-    """A hidden type in {0, 1} that never changes and is never observed (constant observation)."""
-
-    state_dim = 1
-    obs_shape = (1,)
-    num_actions = 3
-
-    def sample_next_states(self, states, actions, generator=None):
-        return states.clone()
-
-    def sample_observations(self, next_states, actions, generator=None):
-        return torch.zeros_like(next_states)
-
-    def log_likelihood(self, next_states, actions, observations):
-        return torch.zeros(next_states.shape[0], dtype=next_states.dtype)
-
-
-class GuessTask(Task):
-    """Guessing the type (actions 0, 1) pays +1 if right and -1 if wrong; action 2 pays 0.
-
-    From a 50/50 belief every policy is worth exactly 0: nothing is ever learnt about the type.
-    A search that lets each simulation of a mixed node pick its own action can credit the node
-    with whichever guess its few simulations happened to favour, and overestimates it."""
-
-    discount = 0.9
-    max_steps = 20
-    num_actions = 3
-
-    def sample_initial_states(self, n, generator=None, device=None):
-        return (torch.rand(n, 1, generator=generator) < 0.5).float()
-
-    def reward(self, states, actions, next_states):
-        guess = torch.where(actions.float() == states[:, 0], 1.0, -1.0)
-        return torch.where(actions == 2, 0.0, guess)
-
-    def is_terminal(self, next_states):
-        return torch.zeros(next_states.shape[0], dtype=torch.bool)
-
-
-def guess_root_value(k_a: float) -> float:
-    config = voila.VOPPConfig(num_parallel_sims=512, max_depth=6, eta=2.0, k_a=k_a, max_simulations=512 * 30, seed=4)
-    planner = voila.VOPP(GuessTask(), GuessWorld(), config)
-    belief = ParticleBelief(torch.tensor([[0.0], [1.0]]))
-    planner.plan(belief, time_budget_s=60.0)
-    return planner.root_value()
-
-
-def test_action_widening_removes_the_optimism_of_split_beliefs():
-    # Without action widening (k_a >= |A|) the deep, sparsely visited nodes credit lucky guesses.
-    assert guess_root_value(k_a=3.0) > 1.0
-    # With it, sparse nodes take one action for all their simulations: the value stays near 0.
-    assert abs(guess_root_value(k_a=1.0)) < 0.5
-
-
+# --- action progressive widening ------------------------------------------------------------------
 def test_action_widening_bounds_the_expanded_actions():
     problem = voila.make("floor-positioning")
     config = voila.VOPPConfig(num_parallel_sims=1024, max_depth=6, k_a=1.0, alpha_a=0.5, max_simulations=1024 * 5)

@@ -24,6 +24,12 @@ built on Partially Observable Reference Policy Programming (PORPP). Symbols:
   in a group of m). This approximates resampling over the reference state and the whole group:
   the reference state keeps the draw consistent with the branch where its observation is very
   informative, and weighs little where the group offers many consistent successors.
+- Action progressive widening with k_a > 0, alpha_a >= 0 (an addition to the paper's VOPP): the
+  simulations at belief node b sample only among the first ceil(k_a N(b)^alpha_a) actions of the
+  node's own random order (all |A| once N(b) is large). A sparsely visited node then spends its
+  few simulations on one or two actions instead of one each, so its value is an average over its
+  simulations rather than the best of several single-simulation estimates. On FloorPositioning
+  (true model, 0.5 s a step) it removed most of the long detours (README, "VOPP").
 
 Each iteration draws ``num_parallel_sims`` root states from the particle belief and descends
 level by level for all of them at once; simulations are grouped by their action node with one
@@ -78,7 +84,7 @@ class VOPPConfig:
     relative to the per-operation overhead (GPUs, ``voila bench planner``).
     """
 
-    eta: float = 5.0  # eta: temperature of the reference policy softmax(eta Psi) and of V
+    eta: float = 2.0  # eta: temperature of the reference policy softmax(eta Psi) and of V
     gamma: float | None = None  # discount; None takes the task's
     num_parallel_sims: int = 2048  # simulations descended together in each iteration
     max_depth: int = 15  # deepest level an iteration may reach
@@ -88,7 +94,6 @@ class VOPPConfig:
     alpha_o: float = 0.25  # alpha_o: PW exponent
     lam: float = 1.0  # lambda: temperature dividing log-likelihoods when resampling at a branch
     num_candidates: int = 4  # K >= 2: candidate successor states per joining simulation
-    reference_weight: float = 1.0  # weight of the branch's reference state against one group member
     k_a: float = 1.0  # k_a: action PW lets simulations at b choose among ceil(k_a N(b)^alpha_a) actions
     alpha_a: float = 0.5  # alpha_a: action PW exponent (k_a >= |A| turns action PW off)
     leaf_value: str = "heuristic"  # "heuristic" (the task's, 0 if it has none) or "zero"
@@ -107,7 +112,6 @@ class VOPPConfig:
             (self.k_o > 0 and self.alpha_o > 0, f"k_o and alpha_o must be > 0, got {self.k_o}, {self.alpha_o}"),
             (self.lam > 0, f"lambda must be > 0, got {self.lam}"),
             (self.num_candidates >= 2, f"num_candidates must be >= 2, got {self.num_candidates}"),
-            (self.reference_weight > 0, f"reference_weight must be > 0, got {self.reference_weight}"),
             (self.k_a > 0 and self.alpha_a >= 0, f"k_a must be > 0 and alpha_a >= 0, got {self.k_a}, {self.alpha_a}"),
             (self.leaf_value in ("heuristic", "zero"), f"leaf_value must be 'heuristic' or 'zero', got {self.leaf_value!r}"),
             (self.max_simulations is None or self.max_simulations >= 1, "max_simulations must be >= 1 or None"),
@@ -395,7 +399,6 @@ class VOPP(Planner):
         log_weight = torch.nan_to_num(log_lik.to(cfg.dtype), nan=-torch.inf) / cfg.lam
         # The K - 1 group candidates each stand for group_size / (K - 1) members of the group.
         log_weight[:, 1:] += torch.log(group_size.to(cfg.dtype) / (k - 1))[:, None]
-        log_weight[:, 0] += math.log(cfg.reference_weight)
         uniform = torch.rand(num, k, generator=generator, device=device, dtype=cfg.dtype)
         choice = torch.argmax(log_weight - torch.log(-torch.log(uniform)), dim=1)
         return candidates[torch.arange(num, device=device), choice]

@@ -38,3 +38,22 @@ def test_experiment_runs_resumes_and_reports(tmp_path):
     assert untimed(second["true_model"]) == untimed(first["true_model"])
     with pytest.raises(ValueError, match="holds another dataset"):
         run_experiment(ExperimentConfig(transitions=2000, train_override=TINY), tmp_path)
+
+
+def test_demo_runs_the_short_pipeline_on_its_embedded_default(monkeypatch, tmp_path, capsys):
+    from voila.cli import main
+
+    seen = {}
+
+    def fake_run(cfg, out):
+        seen.update(cfg=cfg, out=out)
+        return {"markdown": "| metric |"}
+
+    monkeypatch.setattr("voila.commands.demo.run_experiment", fake_run)
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    cfg = seen["cfg"]
+    assert (cfg.problem, cfg.profile, cfg.transitions, cfg.episodes, cfg.planning_time_s) == (
+        "floor-positioning", "fast", 50_000, 5, 0.5)
+    schedule = json.loads(cfg.train_override)
+    assert schedule["transition_diffusion"]["steps"] == 1000 and schedule["likelihood"]["steps"] == 200
+    assert "voila experiment floor-positioning" in capsys.readouterr().out  # where the full run is

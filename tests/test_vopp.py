@@ -201,12 +201,17 @@ def test_floor_positioning_plan_reports_search_numbers():
     assert again["simulations"] == 512 * 4
 
 
-def test_progressive_widening_bounds_and_tree_links():
+def floor_positioning_tree(config: voila.VOPPConfig, seed: int):
+    """The tree of one FloorPositioning plan from 500 particles of the initial belief."""
     problem = voila.make("floor-positioning")
-    config = voila.VOPPConfig(num_parallel_sims=1024, max_depth=6, k_o=1.0, alpha_o=0.5, max_simulations=1024 * 5)
     planner = voila.VOPP(problem.task, problem.world_model, config)
-    planner.plan(problem.initial_belief(500, generator=torch.Generator().manual_seed(3)), 30.0)
-    tree = planner.tree
+    planner.plan(problem.initial_belief(500, generator=torch.Generator().manual_seed(seed)), 30.0)
+    return planner.tree
+
+
+def test_progressive_widening_bounds_and_tree_links():
+    config = voila.VOPPConfig(num_parallel_sims=1024, max_depth=6, k_o=1.0, alpha_o=0.5, max_simulations=1024 * 5)
+    tree = floor_positioning_tree(config, seed=3)
     rows = slice(1, tree.num_nodes)  # every node but the sink
     visits = tree["action_visits"][rows].flatten()
     children = tree["num_children"][rows].flatten()
@@ -228,11 +233,8 @@ def test_progressive_widening_bounds_and_tree_links():
 
 # --- action progressive widening ------------------------------------------------------------------
 def test_action_widening_bounds_the_expanded_actions():
-    problem = voila.make("floor-positioning")
     config = voila.VOPPConfig(num_parallel_sims=1024, max_depth=6, k_a=1.0, alpha_a=0.5, max_simulations=1024 * 5)
-    planner = voila.VOPP(problem.task, problem.world_model, config)
-    planner.plan(problem.initial_belief(500, generator=torch.Generator().manual_seed(5)), 30.0)
-    tree = planner.tree
+    tree = floor_positioning_tree(config, seed=5)
     rows = slice(1, tree.num_nodes)
     expanded = tree["action_visits"][rows] > 0
     opened = torch.ceil(config.k_a * tree["visits"][rows] ** config.alpha_a).clamp(min=1)

@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 demo: setup
-	$(VENV)/bin/voila demo
+	$(VENV)/bin/voila demo --threads 1
 
 test: setup
 	$(VENV)/bin/pytest

@@ -54,6 +54,5 @@ def test_demo_runs_the_short_pipeline_on_its_embedded_default(monkeypatch, tmp_p
     cfg = seen["cfg"]
     assert (cfg.problem, cfg.profile, cfg.transitions, cfg.episodes, cfg.planning_time_s) == (
         "floor-positioning", "fast", 50_000, 5, 0.5)
-    schedule = json.loads(cfg.train_override)
-    assert schedule["transition_diffusion"]["steps"] == 1000 and schedule["likelihood"]["steps"] == 200
+    assert cfg.train_override == "" and cfg.variant_episodes == 0  # the fast profile as it is
     assert "voila experiment floor-positioning" in capsys.readouterr().out  # where the full run is

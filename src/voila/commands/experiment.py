@@ -20,12 +20,11 @@ def add_experiment_options(parser, defaults: ExperimentConfig) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
 
 
-def config_from(args, problem: str, train_override: str = "") -> ExperimentConfig:
+def config_from(args, problem: str) -> ExperimentConfig:
     return ExperimentConfig(problem=problem, profile=args.profile, transitions=args.transitions, seed=args.seed,
                             episodes=args.episodes, variant_episodes=args.variant_episodes,
                             planning_time_s=args.planning_time, planner=args.planner,
-                            num_particles=args.particles, lam=args.lam, device=args.device,
-                            train_override=train_override)
+                            num_particles=args.particles, lam=args.lam, device=args.device)
 
 
 def register(subparsers) -> None:

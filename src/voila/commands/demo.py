@@ -2,7 +2,7 @@
 
 Collect 50K random-policy transitions, train the ``fast`` profile (about 3 minutes on one core),
 and plan with VOPP on the learned model for a few test runs at half the paper's planning time,
-beside the same planner on the simulator's true model. About 6 minutes on a 2-core CPU;
+beside the same planner on the simulator's true model. About 7 minutes on a 2-core CPU;
 ``voila experiment`` runs the full thing (100 test runs per model at 1 s a step).
 """
 

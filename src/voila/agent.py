@@ -24,8 +24,8 @@ class StepRecord:
     observation: list  # what the agent perceived after the action
     reward: float  # R(s, a, s')
     terminal: bool  # whether s' ended the episode
-    planner_info: dict  # what the planner reported (simulations, depth, time, ...)
-    belief: dict  # summary of the belief after the update (mean, std, ess, ...)
+    planner_info: dict = field(default_factory=dict)  # what the planner reported (simulations, depth, time, ...)
+    belief: dict = field(default_factory=dict)  # summary of the belief after the update (mean, std, ess, ...)
     particles: list | None = None  # the updated belief's particles, if recorded
 
 
@@ -67,6 +67,34 @@ class EpisodeResult:
         }
 
 
+def simulate_step(
+    problem: Problem, t: int, state: torch.Tensor, action: int, generator: torch.Generator
+) -> tuple[StepRecord, torch.Tensor, torch.Tensor, bool]:
+    """Step ``problem``'s simulator (its true model) from ``state [1, S]`` with ``action``.
+
+    Returns the step's record (its planner and belief fields left empty for the caller), s'
+    ``[1, S]``, the observation of s' ``[1, *obs_shape]`` and whether s' completed the task.
+    Every episode loop goes through here, so the simulator's draws from ``generator`` are the same
+    whoever acts.
+    """
+    task, simulator = problem.task, problem.world_model
+    actions = torch.tensor([action])
+    next_state = simulator.sample_next_states(state, actions, generator=generator)
+    reward = float(task.reward(state, actions, next_state)[0])
+    terminal = bool(task.is_terminal(next_state)[0])
+    observation = simulator.sample_observations(next_state, actions, generator=generator)
+    record = StepRecord(
+        t=t,
+        state=state[0].tolist(),
+        action=action,
+        next_state=next_state[0].tolist(),
+        observation=observation[0].tolist(),
+        reward=reward,
+        terminal=terminal,
+    )
+    return record, next_state, observation, terminal and bool(task.is_success(next_state)[0])
+
+
 def run_episode(
     problem: Problem,
     planner: Planner,
@@ -87,7 +115,7 @@ def run_episode(
     ``belief`` the agent's initial belief. ``seed`` fixes the true initial state (unless
     ``initial_state [S]`` is given), the simulator's noise and the filter's randomness.
     """
-    task, simulator = problem.task, problem.world_model
+    task = problem.task
     sim_generator = torch.Generator().manual_seed(seed)
     filter_generator = torch.Generator(belief.particles.device).manual_seed(seed + 1)
     if initial_state is None:
@@ -98,32 +126,19 @@ def run_episode(
     discount = 1.0
     for t in range(task.max_steps if max_steps is None else max_steps):
         action, info = planner.plan(belief, planning_time_s)
-        actions = torch.tensor([action])
-        next_state = simulator.sample_next_states(state, actions, generator=sim_generator)
-        reward = float(task.reward(state, actions, next_state)[0])
-        terminal = bool(task.is_terminal(next_state)[0])
-        observation = simulator.sample_observations(next_state, actions, generator=sim_generator)
-        if not terminal:
+        record, next_state, observation, success = simulate_step(problem, t, state, action, sim_generator)
+        if not record.terminal:
             obs = observation[0].to(belief.particles.device)
             obs = obs.to(belief.particles.dtype) if obs.is_floating_point() else obs
             belief = belief.update(world_model, action, obs, filter_config, generator=filter_generator)
-        record = StepRecord(
-            t=t,
-            state=state[0].tolist(),
-            action=action,
-            next_state=next_state[0].tolist(),
-            observation=observation[0].tolist(),
-            reward=reward,
-            terminal=terminal,
-            planner_info={k: v for k, v in info.items() if isinstance(v, (int, float, bool, str))},
-            belief={**belief.summary(), **{k: v for k, v in belief.info.items()}},
-            particles=belief.particles.tolist() if record_particles else None,
-        )
-        result.append(record, discount, terminal and bool(task.is_success(next_state)[0]))
+        record.planner_info = {k: v for k, v in info.items() if isinstance(v, (int, float, bool, str))}
+        record.belief = {**belief.summary(), **belief.info}
+        record.particles = belief.particles.tolist() if record_particles else None
+        result.append(record, discount, success)
         if on_step is not None:
             on_step(record)
         discount *= task.discount
         state = next_state
-        if terminal:
+        if record.terminal:
             break
     return result

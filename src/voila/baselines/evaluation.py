@@ -2,7 +2,7 @@
 
 A planner acts on a belief; this agent acts on its observation/action/reward history, so it
 does not go through :func:`voila.agent.run_episode` (which hands a planner a
-``ParticleBelief``). :func:`run_agent_episode` is that loop's simulator side, draw for draw:
+``ParticleBelief``). Both loops step the simulator through :func:`voila.agent.simulate_step`:
 the true initial state, every transition and every observation noise come from the same
 ``torch.Generator(seed)`` in the same order, so episode ``seed + i`` of ``voila evaluate`` starts
 from the same state and sees the same noise whichever of a planner or this agent acts. (The
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from voila.agent import EpisodeResult, StepRecord
+from voila.agent import EpisodeResult, simulate_step
 from voila.baselines.checkpoint import load_checkpoint
 from voila.baselines.rsac import LSTMState, RecurrentActor, RSACConfig, act
 from voila.problems import Problem
@@ -74,27 +74,12 @@ def run_agent_episode(problem: Problem, policy: RSACPolicy, seed: int = 0, max_s
         start = time.perf_counter()
         action = policy.act(observation[0])
         inference_s = time.perf_counter() - start
-        actions = torch.tensor([action])
-        next_state = simulator.sample_next_states(state, actions, generator=sim_generator)
-        reward = float(task.reward(state, actions, next_state)[0])
-        terminal = bool(task.is_terminal(next_state)[0])
-        observation = simulator.sample_observations(next_state, actions, generator=sim_generator)
-        policy.observe_reward(reward)
-        record = StepRecord(
-            t=t,
-            state=state[0].tolist(),
-            action=action,
-            next_state=next_state[0].tolist(),
-            observation=observation[0].tolist(),
-            reward=reward,
-            terminal=terminal,
-            planner_info={"time_s": inference_s},
-            belief={},
-        )
-        result.append(record, discount, terminal and bool(task.is_success(next_state)[0]))
+        record, state, observation, success = simulate_step(problem, t, state, action, sim_generator)
+        policy.observe_reward(record.reward)
+        record.planner_info = {"time_s": inference_s}
+        result.append(record, discount, success)
         discount *= task.discount
-        state = next_state
-        if terminal:
+        if record.terminal:
             break
     return result
 

@@ -51,15 +51,16 @@ def test_assess_and_bench_write_json(trained):
     assert 0 <= rep["likelihood"]["top1_observation_learned"] <= 1
     assert rep["likelihood"]["top1_observation_exact"] > 0.8
     bench = trained / "bench.json"
-    assert main(["bench", "samplers", str(trained / "m"), "--batch-sizes", "64,128", "--ode-steps", "3",
-                 "--repeats", "2", "--json", str(bench)]) == 0
+    assert main(["bench", "samplers", str(trained / "m"), "--batch-sizes", "256,1024", "--ode-steps", "3",
+                 "--repeats", "6", "--json", str(bench)]) == 0
     b = json.loads(bench.read_text())
     for k in ("transition_distilled_samples_per_s", "transition_diffusion_samples_per_s", "transition_speedup",
               "observation_distilled_samples_per_s", "observation_diffusion_samples_per_s", "observation_speedup",
               "ode_steps", "batch_size", "transition_distilled_samples_per_s_bfloat16"):
         assert k in b
-    assert b["ode_steps"] == 3 and b["batch_size"] == 128
-    # with 3 ODE steps of a same-size network, the one-step sampler is faster
+    assert b["ode_steps"] == 3 and b["batch_size"] == 1024
+    # with 3 ODE steps of a same-size network, the one-step sampler is faster (a batch large enough,
+    # and medians of enough calls, for the 3x work to show through a loaded machine's noise)
     assert b["transition_speedup"] > 1.0
 
 

@@ -18,8 +18,10 @@ Belief nodes:
   produced it (the branch's reference particle).
 - ``scratch [Nb]`` int64: work space of the backup (which position stands for a node).
 - ``psi [Nb, A]``: preferences Psi(b, a); entries of unexpanded actions hold the prior.
-- ``action_rank [Nb, A]`` int64: a random permutation of the actions per node, the order in which
-  action progressive widening opens them.
+- ``action_rank [Nb, A]`` int16: a random permutation of the actions per node, the order in which
+  action progressive widening opens them (a uniform draw from a pool of ``ORDER_POOL`` uniformly
+  random permutations made with the tree: sorting fresh keys for every new node took a sixth of
+  the search time).
 
 Action nodes (columns):
 
@@ -42,6 +44,7 @@ import torch
 
 SINK = 0  # row of the sink belief node (its action nodes are flat ids 0 .. A - 1)
 ROOT = 1  # row of the root belief node
+ORDER_POOL = 1 << 16  # random action orders drawn once per tree, from which each new node picks one
 
 
 class BeliefTree:
@@ -56,7 +59,10 @@ class BeliefTree:
         dtype: torch.dtype,
         device: torch.device,
         capacity: int = 1 << 14,
+        generator: torch.Generator | None = None,
     ):
+        if num_actions > torch.iinfo(torch.int16).max:
+            raise ValueError(f"the belief tree supports at most 32767 actions, got {num_actions}")
         self.num_actions, self.device, self.dtype = num_actions, device, dtype
         f64, i64, a = torch.float64, torch.long, (num_actions,)
         specs = {
@@ -68,7 +74,7 @@ class BeliefTree:
             "state": ((state_dim,), dtype),
             "scratch": ((), i64),
             "psi": (a, dtype),
-            "action_rank": (a, i64),
+            "action_rank": (a, torch.int16),
             "action_visits": (a, f64),
             "action_return": (a, f64),
             "num_children": (a, i64),
@@ -77,7 +83,9 @@ class BeliefTree:
         }
         self.tables = {k: torch.empty((capacity, *s), dtype=t, device=device) for k, (s, t) in specs.items()}
         self.child_pool = torch.empty(4 * capacity, dtype=i64, device=device)
-        self.reset()
+        keys = torch.rand(ORDER_POOL, num_actions, generator=generator, device=device)
+        self.action_orders = keys.argsort(dim=1).argsort(dim=1).to(torch.int16)  # [ORDER_POOL, A]
+        self.reset(generator)
 
     def __getitem__(self, name: str) -> torch.Tensor:
         return self.tables[name]
@@ -90,11 +98,11 @@ class BeliefTree:
     def capacity(self) -> int:
         return self.tables["visits"].shape[0]
 
-    def reset(self) -> None:
+    def reset(self, generator: torch.Generator | None = None) -> None:
         """Empty the tree (keeping its buffers): only the sink and a fresh root remain."""
         self.num_nodes = 0
         self.pool_used = 0
-        self.new_nodes(2, parent=torch.zeros(2, dtype=torch.long, device=self.device))
+        self.new_nodes(2, parent=torch.zeros(2, dtype=torch.long, device=self.device), generator=generator)
 
     def reserve(self, rows: int) -> None:
         """Make room for ``rows`` more belief nodes (doubling the tables as needed)."""
@@ -129,8 +137,8 @@ class BeliefTree:
         for name in ("num_children", "child_start", "child_capacity"):
             t[name][rows] = 0
         t["parent"][rows] = parent
-        keys = torch.rand(n, self.num_actions, generator=generator, device=self.device)
-        t["action_rank"][rows] = keys.argsort(dim=1).argsort(dim=1)
+        pick = torch.randint(ORDER_POOL, (n,), generator=generator, device=self.device)
+        t["action_rank"][rows] = self.action_orders.index_select(0, pick)
         if obs is not None:
             t["obs"][rows] = obs
         if state is not None:

@@ -184,7 +184,7 @@ class VOPP(Planner):
             expanded = tree["action_visits"][ROOT] > 0
             root_psi = torch.where(expanded, tree["psi"][ROOT], torch.nan)
             action = int(torch.where(expanded, root_psi, -torch.inf).argmax())
-            num_action_nodes = int((tree["action_visits"][ROOT : tree.num_nodes] > 0).sum())
+            num_action_nodes = int(torch.count_nonzero(tree["action_visits"][ROOT : tree.num_nodes]))
         info = {
             "simulations": simulations,
             "sim_steps": int(sim_steps),
@@ -221,12 +221,13 @@ class VOPP(Planner):
             with unchecked():
                 obs_dtype = wm.sample_observations(probe, torch.zeros(1, dtype=torch.long, device=device)).dtype
             capacity = 4 * self.config.num_parallel_sims
-            self.tree = BeliefTree(
-                self.num_actions, wm.state_dim, wm.obs_shape, obs_dtype, self.config.dtype, device, capacity
-            )
             self._generator = torch.Generator(device).manual_seed(self.config.seed)
+            self.tree = BeliefTree(
+                self.num_actions, wm.state_dim, wm.obs_shape, obs_dtype, self.config.dtype, device, capacity,
+                self._generator,
+            )
         else:
-            self.tree.reset()
+            self.tree.reset(self._generator)
         return self.tree
 
     # --- forward search -------------------------------------------------------------------
@@ -294,8 +295,8 @@ class VOPP(Planner):
         # Act from the reference policy softmax(eta Psi(b, .)) over the actions PW opens, then step.
         logits = tree["psi"].index_select(0, nodes) * cfg.eta
         if cfg.k_a < self.num_actions:
-            opened = torch.ceil(cfg.k_a * tree["visits"].index_select(0, nodes) ** cfg.alpha_a).clamp_(min=1)
-            closed = tree["action_rank"].index_select(0, nodes) >= opened[:, None]
+            opened = torch.ceil(cfg.k_a * tree["visits"].index_select(0, nodes) ** cfg.alpha_a).clamp_(1, self.num_actions)
+            closed = tree["action_rank"].index_select(0, nodes) >= opened.to(torch.int16)[:, None]
             logits = logits.masked_fill_(closed, -torch.inf)
         actions = self._sample_actions(logits)
         next_states = wm.sample_next_states(states, actions, generator=generator)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 
 import pytest
@@ -126,9 +127,12 @@ class ChainTask(Task):
         return 2.0 * states[:, 0]
 
 
-def chain_value(belief: dict[int, float], depth: int, task: ChainTask) -> float:
-    """max over actions of the exact expected return, depth levels, heuristic at the leaves."""
+def chain_value(belief: dict[int, float], depth: int, task: ChainTask, leaf: str = "mean") -> float:
+    """max over actions of the exact expected return, depth levels, and at the leaves the mean
+    (``leaf="mean"``) or the minimum over the support (``"min"``) of the heuristic."""
     if depth == 0:
+        if leaf == "min":
+            return min(2.0 * x for x, p in belief.items() if p > 0)
         return sum(p * 2.0 * x for x, p in belief.items())
     best = -math.inf
     for action in range(3):
@@ -142,18 +146,19 @@ def chain_value(belief: dict[int, float], depth: int, task: ChainTask) -> float:
                     reward += p * q * -1.0
                     going_on[nx] = going_on.get(nx, 0.0) + p * q
         mass = sum(going_on.values())
-        rest = chain_value({x: p / mass for x, p in going_on.items()}, depth - 1, task) if mass > 0 else 0.0
+        rest = chain_value({x: p / mass for x, p in going_on.items()}, depth - 1, task, leaf) if mass > 0 else 0.0
         best = max(best, reward + task.discount * mass * rest)
     return best
 
 
-@pytest.mark.parametrize("start", [1.0, 2.0])
-def test_backup_matches_brute_force_value(start):
+@pytest.mark.parametrize(("start", "leaf"), [(1.0, "mean"), (2.0, "mean"), (1.0, "min"), (2.0, "min")])
+def test_backup_matches_brute_force_value(start, leaf):
     depth = 3
     task = ChainTask()
-    exact = chain_value({int(start): 1.0}, depth, task)
+    exact = chain_value({int(start): 1.0}, depth, task, leaf)
     config = voila.VOPPConfig(
-        num_parallel_sims=8192, max_depth=depth, depth_beta=depth, eta=2.0, alpha_o=0.25, max_simulations=8192 * 60, seed=2
+        num_parallel_sims=8192, max_depth=depth, depth_beta=depth, eta=2.0, alpha_o=0.25, max_simulations=8192 * 60,
+        seed=2, leaf_estimate=leaf,
     )
     planner = voila.VOPP(task, ChainWorld(), config)
     belief = ParticleBelief(torch.full((8, 1), start))
@@ -170,6 +175,9 @@ def test_brute_force_reference_is_sane():
     task = ChainTask()
     assert chain_value({3: 1.0}, 1, task) == pytest.approx(0.7 * 10 + 0.3 * (-1 + 0.9 * 6.0))
     assert all(chain_value({x: 1.0}, d, task) > -10 for x, d in itertools.product(range(4), range(4)))
+    # The minimum leaf: from x = 1, one step right leaves {2: 0.7, 1: 0.3}, worst leaf 2 * 1.
+    assert chain_value({1: 1.0}, 1, task, "min") == pytest.approx(-1 + 0.9 * 2.0)
+    assert chain_value({1: 1.0}, 1, task, "mean") == pytest.approx(-1 + 0.9 * (0.7 * 4.0 + 0.3 * 2.0))
 
 
 # --- input errors ---------------------------------------------------------------------------------
@@ -185,6 +193,8 @@ def test_bad_inputs_raise_clear_errors():
         voila.VOPPConfig(eta=0.0)
     with pytest.raises(ValueError, match="num_candidates"):
         voila.VOPPConfig(num_candidates=1)
+    with pytest.raises(ValueError, match="leaf_estimate"):
+        voila.VOPPConfig(leaf_estimate="max")
 
 
 def test_floor_positioning_plan_reports_search_numbers():
@@ -243,3 +253,18 @@ def test_action_widening_bounds_the_expanded_actions():
     assert bool((tree["action_rank"][rows][expanded] < opened[:, None].expand_as(expanded)[expanded]).all())
     # Some node is deep and sparse enough to have opened fewer than all 9 actions.
     assert bool((expanded.sum(dim=1) < 9).any())
+
+
+def test_bench_planner_writes_rates_and_a_profile(tmp_path, capsys):
+    from voila.cli import main
+
+    out = tmp_path / "bench.json"
+    args = ["bench", "planner", "--budget", "0.2", "--runs", "2", "--num-parallel-sims", "256", "--max-depth", "5",
+            "--threads", "1", "--no-reference", "--profile", "--json", str(out)]
+    assert main(args) in (0, None)
+    result = json.loads(out.read_text())
+    assert result["num_parallel_sims"] == 256 and 1 <= result["max_depth_reached"] <= 5
+    assert result["sim_steps_per_s"] > result["sims_per_s"] > 0  # several steps per simulation
+    shares = [row["self_cpu_share"] for row in result["profile"]]
+    assert len(shares) == 15 and shares == sorted(shares, reverse=True) and 0 < sum(shares) <= 1 + 1e-9
+    assert all(row["calls"] >= 1 for row in result["profile"])

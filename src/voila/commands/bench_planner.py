@@ -187,6 +187,23 @@ def run_vopp(problem, config: VOPPConfig, budget_s: float, runs: int, seed: int)
     return {key: _median_of(results, key) for key in results[0]}
 
 
+def profile_vopp(problem, config: VOPPConfig, budget_s: float, seed: int, top: int = 15) -> list[dict]:
+    """Where one VOPP plan from b_0 spends its time (after a warm-up plan): the ``top`` torch
+    operators by self CPU time, each with its share of the profiled total and its call count."""
+    from torch.profiler import ProfilerActivity, profile
+
+    planner = VOPP(problem.task, problem.world_model, config)
+    belief = problem.initial_belief(2000, generator=torch.Generator().manual_seed(seed))
+    planner.plan(belief, budget_s)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        planner.plan(belief, budget_s)
+    events = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)
+    total = sum(e.self_cpu_time_total for e in events)
+    return [
+        {"op": e.key, "self_cpu_share": e.self_cpu_time_total / total, "calls": e.count} for e in events[:top]
+    ]
+
+
 def run_pomcp(problem, budget_s: float, runs: int, depth: int, seed: int) -> dict:
     """Median POMCP throughput over ``runs`` plans from b_0 (after one warm-up plan)."""
     pomdp_py = _import_pomdp_py()
@@ -234,6 +251,9 @@ def register(bench_subparsers) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-reference", action="store_true", help="skip the pomdp_py POMCP reference")
     parser.add_argument("--json", default=None, help="also write the JSON here")
+    parser.add_argument(
+        "--profile", action="store_true", help="add VOPP's top operators by CPU time (torch.profiler, one extra plan)"
+    )
     parser.set_defaults(func=run)
 
 
@@ -261,6 +281,8 @@ def run(args) -> None:
         **vopp,
         "vopp_config": {k: (str(v) if isinstance(v, torch.dtype) else v) for k, v in asdict(config).items()},
     }
+    if args.profile:
+        result["profile"] = profile_vopp(problem, config, args.budget, args.seed)
     if not args.no_reference:
         if args.problem != "floor-positioning":
             raise SystemExit("the pomdp_py reference exists for floor-positioning only; pass --no-reference")

@@ -10,8 +10,9 @@ of actions and ``S`` the state size:
 Belief nodes:
 
 - ``visits [Nb]`` float64: N(b), the simulations that arrived at the node (integer-valued).
-- ``heuristic_sum [Nb]`` float64: sum of the leaf values of the states that arrived;
-  H(b) = heuristic_sum / visits is the node's leaf estimate.
+- ``leaf_total [Nb]`` float64: the leaf values of the states that arrived, combined as the leaf
+  estimate H(b) needs: their minimum (``leaf_estimate="min"``: H(b) = leaf_total, +inf before
+  the first arrival) or their sum (``"mean"``: H(b) = leaf_total / visits).
 - ``weighted_value [Nb]`` float64: N(b) V(b) as last added into the parent's ``action_return``.
 - ``parent [Nb]`` int64: flat id of the action node the node hangs under (the sink's for the root).
 - ``obs [Nb, *obs_shape]``: the branch's observation; ``state [Nb, S]``: the successor state that
@@ -60,14 +61,17 @@ class BeliefTree:
         device: torch.device,
         capacity: int = 1 << 14,
         generator: torch.Generator | None = None,
+        leaf_estimate: str = "min",
     ):
         if num_actions > torch.iinfo(torch.int16).max:
             raise ValueError(f"the belief tree supports at most 32767 actions, got {num_actions}")
-        self.num_actions, self.device, self.dtype = num_actions, device, dtype
+        if leaf_estimate not in ("min", "mean"):
+            raise ValueError(f"leaf_estimate must be 'min' or 'mean', got {leaf_estimate!r}")
+        self.num_actions, self.device, self.dtype, self.leaf_mode = num_actions, device, dtype, leaf_estimate
         f64, i64, a = torch.float64, torch.long, (num_actions,)
         specs = {
             "visits": ((), f64),
-            "heuristic_sum": ((), f64),
+            "leaf_total": ((), f64),
             "weighted_value": ((), f64),
             "parent": ((), i64),
             "obs": (tuple(obs_shape), obs_dtype),
@@ -132,8 +136,9 @@ class BeliefTree:
         self.reserve(n)
         rows = slice(self.num_nodes, self.num_nodes + n)
         t = self.tables
-        for name in ("visits", "heuristic_sum", "weighted_value", "psi", "action_visits", "action_return"):
+        for name in ("visits", "weighted_value", "psi", "action_visits", "action_return"):
             t[name][rows] = 0.0
+        t["leaf_total"][rows] = torch.inf if self.leaf_mode == "min" else 0.0
         for name in ("num_children", "child_start", "child_capacity"):
             t[name][rows] = 0
         t["parent"][rows] = parent
@@ -176,8 +181,19 @@ class BeliefTree:
         self.flat("child_capacity").index_copy_(0, actions, capacity)
         self.pool_used += total
 
+    def add_arrivals(self, nodes: torch.Tensor, leaf_values: torch.Tensor, arrived: torch.Tensor) -> None:
+        """Count the states arriving at ``nodes [B]`` where ``arrived [B]`` (bool) and fold their
+        ``leaf_values [B]`` (float64) into ``leaf_total``."""
+        self.tables["visits"].index_add_(0, nodes, arrived.double())
+        if self.leaf_mode == "min":
+            self.tables["leaf_total"].scatter_reduce_(0, nodes, torch.where(arrived, leaf_values, torch.inf), "amin")
+        else:
+            self.tables["leaf_total"].index_add_(0, nodes, torch.where(arrived, leaf_values, 0.0))
+
     def leaf_estimate(self, nodes: torch.Tensor) -> torch.Tensor:
-        """H(b), the mean leaf value of the states that arrived at ``nodes [B]``: ``-> [B]`` float64."""
-        return self.tables["heuristic_sum"].index_select(0, nodes) / self.tables["visits"].index_select(0, nodes).clamp(
-            min=1
-        )
+        """H(b) of ``nodes [B]``: the minimum or the mean of the arrivals' leaf values (0 before the
+        first arrival): ``-> [B]`` float64."""
+        total = self.tables["leaf_total"].index_select(0, nodes)
+        if self.leaf_mode == "min":
+            return torch.where(torch.isinf(total), 0.0, total)
+        return total / self.tables["visits"].index_select(0, nodes).clamp(min=1)

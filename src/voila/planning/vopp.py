@@ -44,8 +44,15 @@ keeps its preferences until a simulation passes it again. Planning stops at the 
 ``max_simulations``.
 
 Leaf valuation: a state arriving at a node is valued by the task's ``heuristic_value`` (or 0
-when the task has none, or with ``leaf_value="zero"``); H(b) is the mean over arrivals. There
-is no rollout: the prior of unexpanded actions carries H(b) into V(b).
+when the task has none, or with ``leaf_value="zero"``); the node's leaf estimate H(b) is the
+minimum over its arrivals (``leaf_estimate="min"``, the default) or their mean (``"mean"``).
+There is no rollout: the prior of unexpanded actions carries H(b) into V(b). A heuristic of a
+known state is blind to uncertainty: its mean over a belief that mixes hypotheses is the QMDP
+value, which credits the belief as if the state were about to be revealed, so a planner that
+values its frontier that way gains nothing by looking and procrastinates. The minimum values a
+mixed belief at its worst hypothesis and a resolved one at about its mean, so gathering
+information pays inside the tree (FloorPositioning, true model, 20 test runs at 0.5 s/step,
+seeds 0-19: 63.0 +- 1.1 against 59.5 +- 2.0 with the mean; README, "VOPP").
 
 Tensor layout and reuse: the tree lives in :class:`~voila.planning.tree.BeliefTree` tables that
 grow by doubling and are reused from one ``plan`` call to the next. Finished simulations stay in
@@ -77,7 +84,8 @@ class VOPPConfig:
     """Options of :class:`VOPP` (symbols as in the module docstring).
 
     The defaults are those tuned on FloorPositioning with the true model (at 0.5-1 s per step on a
-    2-core CPU): eta 2 and action widening (k_a 1, alpha_a 0.5) from screens of 20 test runs, many
+    2-core CPU): eta 2, action widening (k_a 1, alpha_a 0.5) and the minimum leaf estimate from
+    screens of 20 test runs, many
     short iterations of 2048 simulations (the PORPP policy sharpens with every
     backup), depth 15 from the first iteration (the heuristic values the leaves), and few
     observation branches (k_o N^0.25) so that belief nodes keep enough simulations to hold a
@@ -98,6 +106,7 @@ class VOPPConfig:
     k_a: float = 1.0  # k_a: action PW lets simulations at b choose among ceil(k_a N(b)^alpha_a) actions
     alpha_a: float = 0.5  # alpha_a: action PW exponent (k_a >= |A| turns action PW off)
     leaf_value: str = "heuristic"  # "heuristic" (the task's, 0 if it has none) or "zero"
+    leaf_estimate: str = "min"  # H(b) from the arrivals' leaf values: "min" or "mean"
     max_simulations: int | None = None  # stop after this many simulations (None: time budget only)
     device: str | None = None  # torch device of the search; None: the belief's device
     dtype: torch.dtype = torch.float32  # float dtype of states, preferences and values (running sums are float64)
@@ -115,6 +124,7 @@ class VOPPConfig:
             (self.num_candidates >= 2, f"num_candidates must be >= 2, got {self.num_candidates}"),
             (self.k_a > 0 and self.alpha_a >= 0, f"k_a must be > 0 and alpha_a >= 0, got {self.k_a}, {self.alpha_a}"),
             (self.leaf_value in ("heuristic", "zero"), f"leaf_value must be 'heuristic' or 'zero', got {self.leaf_value!r}"),
+            (self.leaf_estimate in ("min", "mean"), f"leaf_estimate must be 'min' or 'mean', got {self.leaf_estimate!r}"),
             (self.max_simulations is None or self.max_simulations >= 1, "max_simulations must be >= 1 or None"),
             (self.dtype.is_floating_point, f"dtype must be a float dtype, got {self.dtype}"),
         ]
@@ -224,7 +234,7 @@ class VOPP(Planner):
             self._generator = torch.Generator(device).manual_seed(self.config.seed)
             self.tree = BeliefTree(
                 self.num_actions, wm.state_dim, wm.obs_shape, obs_dtype, self.config.dtype, device, capacity,
-                self._generator,
+                self._generator, self.config.leaf_estimate,
             )
         else:
             self.tree.reset(self._generator)
@@ -248,10 +258,9 @@ class VOPP(Planner):
         """
         tree = self.tree
         n = root_states.shape[0]
-        tree["visits"][ROOT] += n
-        tree["heuristic_sum"][ROOT] += self._leaf_values(root_states).sum()
         nodes = torch.full((n,), ROOT, dtype=torch.long, device=tree.device)
         active = torch.ones(n, dtype=torch.bool, device=tree.device)
+        tree.add_arrivals(nodes, self._leaf_values(root_states), active)
         states = root_states
         levels = [nodes[:1]]
         steps = torch.zeros((), dtype=torch.long, device=tree.device)
@@ -359,9 +368,8 @@ class VOPP(Planner):
             )
             next_states.index_copy_(0, joins, resampled)
 
-        # Arrive: count the visit and add the leaf value of the state.
-        tree["visits"].index_add_(0, child, going_on.double())
-        tree["heuristic_sum"].index_add_(0, child, torch.where(going_on, self._leaf_values(next_states), 0.0))
+        # Arrive: count the visit and fold in the leaf value of the state.
+        tree.add_arrivals(child, self._leaf_values(next_states), going_on)
         return child, next_states, going_on, int(going_on.sum())
 
     def _resample(

@@ -181,6 +181,78 @@ def test_brute_force_reference_is_sane():
 
 
 # --- input errors ---------------------------------------------------------------------------------
+# --- Look or guess: the goal's side is hidden, looking reveals it ------------------------------
+LOOK, GO_LEFT, GO_RIGHT = 0, 1, 2
+CORRIDOR_END = 3
+
+
+class LookWorld(WorldModel):
+    """State (side in {-1, 1}, x in {-3..3}); LOOK observes the side, moves observe 0."""
+
+    state_dim = 2
+    obs_shape = (1,)
+    num_actions = 3
+
+    def sample_next_states(self, states, actions, generator=None):
+        step = torch.where(actions == GO_LEFT, -1.0, torch.where(actions == GO_RIGHT, 1.0, 0.0))
+        return torch.stack([states[:, 0], (states[:, 1] + step).clamp(-CORRIDOR_END, CORRIDOR_END)], dim=1)
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return torch.where(actions == LOOK, next_states[:, 0], 0.0)[:, None]
+
+    def log_likelihood(self, next_states, actions, observations):
+        expected = torch.where(actions == LOOK, next_states[:, 0], 0.0)
+        return torch.where(observations[:, 0] == expected, 0.0, -30.0)
+
+
+class LookTask(Task):
+    """-1 a step; the end x = 3 side is the goal (+10), the other end a trap (-10); both terminal."""
+
+    discount = 0.95
+    max_steps = 20
+    num_actions = 3
+
+    def sample_initial_states(self, n, generator=None, device=None):
+        side = torch.where(torch.rand(n, generator=generator) < 0.5, -1.0, 1.0)
+        return torch.stack([side, torch.zeros(n)], dim=1)
+
+    def reward(self, states, actions, next_states):
+        at_end = next_states[:, 1].abs() == CORRIDOR_END
+        right_end = next_states[:, 1] == CORRIDOR_END * next_states[:, 0]
+        return torch.where(at_end, torch.where(right_end, 10.0, -10.0), -1.0)
+
+    def is_terminal(self, next_states):
+        return next_states[:, 1].abs() == CORRIDOR_END
+
+    def heuristic_value(self, states):
+        """Walking straight to the goal with the side known: n - 1 steps of -1, then +10."""
+        n = (CORRIDOR_END * states[:, 0] - states[:, 1]).abs()
+        value = -(1 - self.discount ** (n - 1)) / (1 - self.discount) + self.discount ** (n - 1) * 10.0
+        return torch.where(self.is_terminal(states), 0.0, value)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_minimum_leaf_estimate_makes_looking_pay(seed):
+    # From x = 0 with the side 50/50, looking first is optimal (guessing walks into the trap half
+    # the time). One level deep, the heuristic's mean over the mixed belief after a move (7.101)
+    # is no worse than its value after looking (7.075): the mean leaf estimate sees no use in
+    # looking. The minimum values the belief after a move at its worse side (5.702).
+    def root_q(leaf):
+        config = voila.VOPPConfig(num_parallel_sims=2048, max_depth=1, depth_beta=1, max_simulations=2048 * 40,
+                                  seed=seed, leaf_estimate=leaf)
+        planner = voila.VOPP(LookTask(), LookWorld(), config)
+        sides = torch.tensor([-1.0, 1.0]).repeat(32)
+        action, _ = planner.plan(ParticleBelief(torch.stack([sides, torch.zeros(64)], dim=1)), 60.0)
+        tree = planner.tree
+        return action, (tree["action_return"][1] / tree["action_visits"][1]).tolist()
+
+    action, q = root_q("min")
+    assert action == LOOK
+    assert q[LOOK] - max(q[GO_LEFT], q[GO_RIGHT]) == pytest.approx(0.95 * (7.075 - 5.702), abs=0.1)
+    _, q = root_q("mean")
+    assert max(q[GO_LEFT], q[GO_RIGHT]) - q[LOOK] == pytest.approx(0.95 * (7.101 - 7.075), abs=0.1)
+
+
 def test_bad_inputs_raise_clear_errors():
     problem = voila.make("floor-positioning")
     planner = voila.VOPP(problem.task, problem.world_model, voila.VOPPConfig(num_parallel_sims=64))

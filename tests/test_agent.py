@@ -70,6 +70,13 @@ def test_evaluate_writes_summary_and_resumes(tmp_path, problem):
     assert resumed["per_episode"][0] == first["per_episode"][0]
     # the same seeds give the same episodes
     assert [e["discounted_return"] for e in resumed["per_episode"]] == [e["discounted_return"] for e in first["per_episode"]]
+    # a log written under other planner options (another VOPPConfig or GreedyConfig default) is not resumed
+    header, *episodes = log.read_text().splitlines()
+    assert json.loads(header)["header"]["planner_options"] == {"num_samples": 1024}
+    log.write_text("\n".join([header.replace('"num_samples": 1024', '"num_samples": 64'), *episodes]) + "\n")
+    calls.clear()
+    evaluate(problem, config, json_path=path, progress=False, on_episode=lambda i, e: calls.append(i))
+    assert calls == [0, 1, 2]
     # another configuration does not reuse the log
     calls.clear()
     evaluate(problem, EvaluationConfig(planner="greedy", episodes=1, planning_time_s=0.01, num_particles=200, seed=5),

@@ -1,8 +1,8 @@
 """Evaluation runs: N episodes of a planner on a problem, their summary, JSON and a Markdown table.
 
 Finished episodes are appended to ``<json>.episodes.jsonl`` as they end, so an interrupted run
-resumes where it stopped (episodes of another configuration in that file are not reused), and
-the summary JSON is written only once every episode is done.
+resumes where it stopped (episodes of another configuration, model or planner option in that
+file are not reused), and the summary JSON is written only once every episode is done.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import math
 import os
 import statistics
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
 
 import torch
@@ -61,6 +61,18 @@ def model_fingerprint(model: str) -> str:
     for path in sorted(Path(model).glob("*.json")):
         digest.update(path.name.encode() + b"\0" + path.read_bytes())
     return digest.hexdigest()[:16]
+
+
+def planner_options(planner) -> dict | None:
+    """A planner's configuration other than its seed (JSON-ready), for the header of an episode
+    log: a log written under other planner defaults (say, before a change of ``VOPPConfig``) is
+    then not resumed as if it were this planner's. ``None`` for a planner without a dataclass
+    ``config``."""
+    config = getattr(planner, "config", None)
+    if config is None or not is_dataclass(config):
+        return None
+    plain = (bool, int, float, str, type(None))
+    return {k: v if isinstance(v, plain) else str(v) for k, v in asdict(config).items() if k != "seed"}
 
 
 def summarize(episodes: list[dict]) -> dict:
@@ -117,6 +129,9 @@ def evaluate(
     if run_agent is None:
         world_model = world_model or resolve_world_model(problem, config.model, config.device)
     header = {"problem": problem.name, **asdict(config), "model_fingerprint": model_fingerprint(config.model)}
+    if run_agent is None:
+        probe = make_planner(config.planner, problem.task, world_model, seed=config.seed, lam=config.lam)
+        header["planner_options"] = planner_options(probe)
     done: list[dict] = []
     log_path = Path(str(json_path) + ".episodes.jsonl") if json_path else None
     if log_path is not None:

@@ -1,4 +1,5 @@
-"""VOPP: known optimal actions on Tiger, exact values on an enumerable problem, input errors."""
+"""VOPP: known optimal actions on Tiger, exact values on an enumerable problem, what looking is
+worth under each leaf estimate, input errors, widening bounds, the planner benchmark."""
 
 from __future__ import annotations
 
@@ -180,7 +181,6 @@ def test_brute_force_reference_is_sane():
     assert chain_value({1: 1.0}, 1, task, "mean") == pytest.approx(-1 + 0.9 * (0.7 * 4.0 + 0.3 * 2.0))
 
 
-# --- input errors ---------------------------------------------------------------------------------
 # --- Look or guess: the goal's side is hidden, looking reveals it ------------------------------
 LOOK, GO_LEFT, GO_RIGHT = 0, 1, 2
 CORRIDOR_END = 3
@@ -253,6 +253,7 @@ def test_minimum_leaf_estimate_makes_looking_pay(seed):
     assert max(q[GO_LEFT], q[GO_RIGHT]) - q[LOOK] == pytest.approx(0.95 * (7.101 - 7.075), abs=0.1)
 
 
+# --- input errors ---------------------------------------------------------------------------------
 def test_bad_inputs_raise_clear_errors():
     problem = voila.make("floor-positioning")
     planner = voila.VOPP(problem.task, problem.world_model, voila.VOPPConfig(num_parallel_sims=64))
@@ -327,6 +328,7 @@ def test_action_widening_bounds_the_expanded_actions():
     assert bool((expanded.sum(dim=1) < 9).any())
 
 
+# --- the planner benchmark ------------------------------------------------------------------------
 def test_bench_planner_writes_rates_and_a_profile(tmp_path, capsys):
     from voila.cli import main
 

@@ -45,7 +45,7 @@ import torch
 
 SINK = 0  # row of the sink belief node (its action nodes are flat ids 0 .. A - 1)
 ROOT = 1  # row of the root belief node
-ORDER_POOL = 1 << 16  # random action orders drawn once per tree, from which each new node picks one
+ORDER_POOL = 1 << 16  # random action orders drawn once per tree (fewer for very many actions), one per new node
 
 
 class BeliefTree:
@@ -87,8 +87,9 @@ class BeliefTree:
         }
         self.tables = {k: torch.empty((capacity, *s), dtype=t, device=device) for k, (s, t) in specs.items()}
         self.child_pool = torch.empty(4 * capacity, dtype=i64, device=device)
-        keys = torch.rand(ORDER_POOL, num_actions, generator=generator, device=device)
-        self.action_orders = keys.argsort(dim=1).argsort(dim=1).to(torch.int16)  # [ORDER_POOL, A]
+        pool = min(ORDER_POOL, max(1024, (1 << 22) // num_actions))  # at most ~4M entries
+        keys = torch.rand(pool, num_actions, generator=generator, device=device)
+        self.action_orders = keys.argsort(dim=1).argsort(dim=1).to(torch.int16)  # [pool, A]
         self.reset(generator)
 
     def __getitem__(self, name: str) -> torch.Tensor:
@@ -142,7 +143,7 @@ class BeliefTree:
         for name in ("num_children", "child_start", "child_capacity"):
             t[name][rows] = 0
         t["parent"][rows] = parent
-        pick = torch.randint(ORDER_POOL, (n,), generator=generator, device=self.device)
+        pick = torch.randint(self.action_orders.shape[0], (n,), generator=generator, device=self.device)
         t["action_rank"][rows] = self.action_orders.index_select(0, pick)
         if obs is not None:
             t["obs"][rows] = obs
@@ -195,5 +196,5 @@ class BeliefTree:
         first arrival): ``-> [B]`` float64."""
         total = self.tables["leaf_total"].index_select(0, nodes)
         if self.leaf_mode == "min":
-            return torch.where(torch.isinf(total), 0.0, total)
+            return torch.where(total == torch.inf, 0.0, total)
         return total / self.tables["visits"].index_select(0, nodes).clamp(min=1)

@@ -85,9 +85,8 @@ class VOPPConfig:
 
     The defaults are those tuned on FloorPositioning with the true model (at 0.5-1 s per step on a
     2-core CPU): eta 2, action widening (k_a 1, alpha_a 0.5) and the minimum leaf estimate from
-    screens of 20 test runs, many
-    short iterations of 2048 simulations (the PORPP policy sharpens with every
-    backup), depth 15 from the first iteration (the heuristic values the leaves), and few
+    screens of 20 test runs, many short iterations of 2048 simulations (the PORPP policy sharpens
+    with every backup), depth 15 from the first iteration (the heuristic values the leaves), and few
     observation branches (k_o N^0.25) so that belief nodes keep enough simulations to hold a
     mixture of hypotheses a few levels deep. Larger batches pay off where a step is cheap
     relative to the per-operation overhead (GPUs, ``voila bench planner``).

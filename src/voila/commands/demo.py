@@ -11,10 +11,10 @@ from voila.commands.experiment import add_experiment_options, config_from
 from voila.experiments.pipeline import ExperimentConfig, run_experiment
 
 # The fast profile as it is: a quarter of its schedule trained in 50 s, but that model timed out
-# in 1 of its first 2 test runs; the whole schedule's reached the goal in 95 of 100 (README).
+# in 1 of its first 2 test runs; the whole schedule's reached the goal in 100 of 100 (README).
 DEMO = ExperimentConfig(episodes=5, variant_episodes=0, planning_time_s=0.5)
 FULL_COMMAND = ("voila experiment floor-positioning --profile fast --out runs/exp-fast --threads 1   "
-                "# 100 test runs per model at 1 s a step, about 90 minutes here")
+                "# 100 test runs per model at 1 s a step, about 100 minutes here")
 
 
 def register(subparsers) -> None:

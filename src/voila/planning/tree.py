@@ -45,6 +45,7 @@ import torch
 
 SINK = 0  # row of the sink belief node (its action nodes are flat ids 0 .. A - 1)
 ROOT = 1  # row of the root belief node
+LEAF_ESTIMATES = ("min", "mean")  # how a node combines its arrivals' leaf values into H(b)
 ORDER_POOL = 1 << 16  # random action orders drawn once per tree (fewer for very many actions), one per new node
 
 
@@ -65,8 +66,8 @@ class BeliefTree:
     ):
         if num_actions > torch.iinfo(torch.int16).max:
             raise ValueError(f"the belief tree supports at most 32767 actions, got {num_actions}")
-        if leaf_estimate not in ("min", "mean"):
-            raise ValueError(f"leaf_estimate must be 'min' or 'mean', got {leaf_estimate!r}")
+        if leaf_estimate not in LEAF_ESTIMATES:
+            raise ValueError(f"leaf_estimate must be one of {LEAF_ESTIMATES}, got {leaf_estimate!r}")
         self.num_actions, self.device, self.dtype, self.leaf_mode = num_actions, device, dtype, leaf_estimate
         f64, i64, a = torch.float64, torch.long, (num_actions,)
         specs = {

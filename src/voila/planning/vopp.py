@@ -75,7 +75,7 @@ import torch
 
 from voila.belief import ParticleBelief
 from voila.planning.base import Planner
-from voila.planning.tree import ROOT, SINK, BeliefTree
+from voila.planning.tree import LEAF_ESTIMATES, ROOT, SINK, BeliefTree
 from voila.pomdp import Task, WorldModel, unchecked
 
 
@@ -123,7 +123,7 @@ class VOPPConfig:
             (self.num_candidates >= 2, f"num_candidates must be >= 2, got {self.num_candidates}"),
             (self.k_a > 0 and self.alpha_a >= 0, f"k_a must be > 0 and alpha_a >= 0, got {self.k_a}, {self.alpha_a}"),
             (self.leaf_value in ("heuristic", "zero"), f"leaf_value must be 'heuristic' or 'zero', got {self.leaf_value!r}"),
-            (self.leaf_estimate in ("min", "mean"), f"leaf_estimate must be 'min' or 'mean', got {self.leaf_estimate!r}"),
+            (self.leaf_estimate in LEAF_ESTIMATES, f"leaf_estimate must be one of {LEAF_ESTIMATES}, got {self.leaf_estimate!r}"),
             (self.max_simulations is None or self.max_simulations >= 1, "max_simulations must be >= 1 or None"),
             (self.dtype.is_floating_point, f"dtype must be a float dtype, got {self.dtype}"),
         ]

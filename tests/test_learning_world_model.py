@@ -92,6 +92,28 @@ def test_round_trip_and_bfloat16(fp_model):
     assert d.sample_next_states(s, a).shape == (200, 2)
 
 
+def test_large_batches_run_in_chunks_with_the_same_results(fp_model, monkeypatch):
+    out, _ = fp_model
+    wm = load_world_model(out, sampler="distilled")
+    diffusion = load_world_model(out, sampler="diffusion", ode_steps=3)
+    s, a = torch.rand(1000, 2), torch.randint(9, (1000,))
+
+    def outputs():
+        o = wm.sample_observations(s, a, torch.Generator().manual_seed(3))
+        return (wm.sample_next_states(s, a, torch.Generator().manual_seed(3)), o, wm.log_likelihood(s, a, o),
+                diffusion.sample_next_states(s, a, torch.Generator().manual_seed(3)))
+
+    whole = outputs()
+    calls = []
+    net = wm.f_T.net
+    monkeypatch.setattr(net, "forward", lambda x, act, f=net.forward: calls.append(x.shape[0]) or f(x, act))
+    monkeypatch.setattr("voila.learning.world_model.CPU_CALL_ELEMENTS", 64 * 96)  # 96 rows of the 64-wide nets
+    chunked = outputs()
+    assert calls == [96] * 10 + [40]
+    for x, y in zip(whole, chunked):
+        assert x.shape == y.shape and torch.allclose(x, y, atol=1e-5)
+
+
 def test_particle_filter_runs_on_the_learned_model(fp_model):
     out, _ = fp_model
     wm = load_world_model(out)

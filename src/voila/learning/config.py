@@ -2,7 +2,10 @@
 
 ``PAPER``: the paper's network sizes (transition denoiser 5 x 1024, observation denoiser 5 x 512,
 distilled samplers 4 x 1024, likelihood 3 x 256, conv autoencoder with a 2 x 512 MLP to a 64-D
-latent). ``FAST``: small networks and short schedules for a 2-core CPU (under 600 s in all on
+latent), with schedules of ours, measured on FloorPositioning: the distilled samplers at lr 1e-3
+(at 3e-4 the bfloat16 f_T stayed at 4.7x its teacher's energy distance to the simulator, at 1e-3
+it comes to 0.64x), ODE targets from 10 DDIM steps (``voila assess``: within 5% of 25 steps) and
+300 likelihood steps (B = 256 means 65,536 pairs a step). ``FAST``: small networks and short schedules for a 2-core CPU (under 600 s in all on
 FloorPositioning), sized for planning: the planner calls f_T, f_Z and l on 10^4-10^5 rows
 many times a second, so small generators also plan faster.
 """
@@ -89,12 +92,12 @@ class TrainConfig:
 PAPER = TrainConfig(
     profile="paper",
     transition_diffusion=ComponentConfig(width=1024, num_layers=5, steps=6000, batch_size=1024, lr=3e-4, amp=True),
-    transition_distilled=ComponentConfig(width=1024, num_layers=4, steps=4000, batch_size=1024, lr=3e-4, amp=True),
+    transition_distilled=ComponentConfig(width=1024, num_layers=4, steps=4000, batch_size=1024, lr=1e-3, amp=True),
     observation_diffusion=ComponentConfig(width=512, num_layers=5, steps=6000, batch_size=1024, lr=3e-4, amp=True),
-    observation_distilled=ComponentConfig(width=1024, num_layers=4, steps=4000, batch_size=1024, lr=3e-4, amp=True),
-    likelihood=ComponentConfig(width=256, num_layers=3, steps=2000, batch_size=256, lr=3e-4, amp=True),
+    observation_distilled=ComponentConfig(width=1024, num_layers=4, steps=4000, batch_size=1024, lr=1e-3, amp=True),
+    likelihood=ComponentConfig(width=256, num_layers=3, steps=300, batch_size=256, lr=3e-4, warmup_steps=50, amp=True),
     autoencoder=ComponentConfig(width=512, num_layers=2, steps=5000, batch_size=128, lr=3e-4),
-    distill_ode_steps=25,
+    distill_ode_steps=10,
     distill_targets_per_row=2,
     fourier_features=128,
     fourier_scale=3.0,

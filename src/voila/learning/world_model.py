@@ -35,6 +35,12 @@ MODEL_FORMAT = "voila-learned-world-model"
 MODEL_VERSION = 1
 COMPONENTS = ("transition_diffusion", "transition_distilled", "observation_diffusion", "observation_distilled",
               "likelihood")
+# Rows x hidden width of one network call on CPU (2048 rows of a 1024-wide MLP); larger batches
+# run in chunks. A bigger call allocates activations above glibc's mmap threshold, which are
+# mapped and page-faulted in afresh on every call: at 16384 rows the paper-size f_T ran at a
+# quarter of its 4096-row speed in bfloat16 (`voila bench samplers`, 2 threads), and 2048-row
+# chunks beat 4096-row ones for f_T, f_Z and l alike.
+CPU_CALL_ELEMENTS = 1 << 21
 
 
 def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
@@ -116,14 +122,26 @@ class LearnedWorldModel(WorldModel):
     def _noise(self, n: int, dim: int, generator: torch.Generator | None) -> torch.Tensor:
         return torch.randn(n, dim, generator=generator, device=self.device)
 
+    def _in_chunks(self, fn, width: int, *rows: torch.Tensor) -> torch.Tensor:
+        """``fn(*rows)`` on row chunks of at most ``CPU_CALL_ELEMENTS / width`` rows on CPU (whole
+        batches elsewhere), concatenated: ``rows`` are ``[B, ...]`` tensors, the result ``[B, ...]``."""
+        n = rows[0].shape[0]
+        step = n if self.device.type != "cpu" else max(1, CPU_CALL_ELEMENTS // width)
+        if n <= step:
+            return fn(*rows)
+        return torch.cat([fn(*(r[i:i + step] for r in rows)) for i in range(0, n, step)])
+
     def _sample(self, kind: str, c: torch.Tensor, a: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
         """Normalised sample of the ``kind`` ("transition"/"observation") sampler: ``-> [B, D]`` (inference tensor)."""
         with torch.inference_mode():
             if self.sampler == "distilled":
                 f = self.components[f"{kind}_distilled"]
-                return f.forward_normalized(f.cond_norm(c.to(torch.float32)), a, omega)
+                return self._in_chunks(lambda c, a, w: f.forward_normalized(f.cond_norm(c.to(torch.float32)), a, w),
+                                       f.net.width, c, a, omega)
             d = self.components[f"{kind}_diffusion"]
-            return d.sample_normalized(d.cond_norm(c.to(torch.float32)), a, omega, self.ode_steps)
+            return self._in_chunks(
+                lambda c, a, w: d.sample_normalized(d.cond_norm(c.to(torch.float32)), a, w, self.ode_steps),
+                d.denoiser.width, c, a, omega)
 
     def sample_next_states(self, states: torch.Tensor, actions: torch.Tensor,
                            generator: torch.Generator | None = None) -> torch.Tensor:
@@ -163,7 +181,7 @@ class LearnedWorldModel(WorldModel):
             raise TypeError(f"this model's observations are uint8 images, got dtype {observations.dtype}")
         obs = observations if self.image else observations.reshape(observations.shape[0], -1)
         with torch.inference_mode():
-            out = self.l(next_states, actions, obs)
+            out = self._in_chunks(self.l, self.l.net.width, next_states, actions, obs)
         return out.clone()
 
     def __repr__(self) -> str:

@@ -71,3 +71,14 @@ def test_bench_untrained_paper_sizes(tmp_path):
     b = json.loads(path.read_text())
     assert b["untrained"] and b["networks"]["transition_distilled"]["width"] == 256
     assert main(["bench", "samplers"]) == 2
+
+def test_evaluate_plans_with_a_bfloat16_learned_model(trained, capsys):
+    path = trained / "eval_bf16.json"
+    assert main(["evaluate", "floor-positioning", "--planner", "vopp", "--model", str(trained / "m"),
+                 "--model-dtype", "bfloat16", "--episodes", "1", "--planning-time", "0.05", "--particles", "200",
+                 "--json", str(path)]) == 0
+    rep = json.loads(path.read_text())
+    assert rep["config"]["model_dtype"] == "bfloat16" and rep["episodes"] == 1
+    capsys.readouterr()
+    assert main(["evaluate", "floor-positioning", "--model", "true", "--model-dtype", "bfloat16", "--episodes", "1"]) == 2
+    assert "learned models only" in capsys.readouterr().err

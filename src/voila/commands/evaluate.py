@@ -17,6 +17,8 @@ def add_evaluation_options(parser, episodes: int, planning_time: float, planner:
     parser.add_argument("--particles", type=int, default=5000, help="particles of the agent's belief")
     parser.add_argument("--lam", type=float, default=1.0, help="lambda: temperature of the filter's weights")
     parser.add_argument("--device", default="cpu", help="torch device of the belief and the planner")
+    parser.add_argument("--model-dtype", default="float32", choices=["float32", "bfloat16"],
+                        help="dtype of a learned model's networks (bfloat16 uses AMX / tensor cores)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch CPU threads (default: torch's; 1 is best on a shared 2-core machine)")
 
@@ -39,6 +41,7 @@ def config_from(args) -> EvaluationConfig:
         num_particles=args.particles,
         lam=args.lam,
         device=args.device,
+        model_dtype=args.model_dtype,
     )
 
 

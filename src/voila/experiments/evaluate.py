@@ -38,17 +38,20 @@ class EvaluationConfig:
     num_particles: int = 5000  # particles of the agent's belief
     lam: float = 1.0  # lambda of the SIR filter
     device: str = "cpu"  # where the belief and the planner run
+    model_dtype: str = "float32"  # a learned model's network dtype: "float32" or "bfloat16" (AMX / tensor cores)
 
 
-def resolve_world_model(problem: Problem, model: str, device: str = "cpu") -> WorldModel:
-    """``"true"`` -> the problem's true model; otherwise a learned model's directory."""
+def resolve_world_model(problem: Problem, model: str, device: str = "cpu", dtype: str = "float32") -> WorldModel:
+    """``"true"`` -> the problem's true model; otherwise a learned model's directory, its networks in ``dtype``."""
     if model == "true":
+        if dtype != "float32":
+            raise ValueError(f"the model dtype applies to learned models only; the true model got {dtype!r}")
         return problem.world_model
     if not Path(model).is_dir():
         raise FileNotFoundError(f"--model must be 'true' or a trained model's directory; {model!r} is neither")
     from voila.learning import load_world_model
 
-    return load_world_model(model, device=device)
+    return load_world_model(model, device=device, dtype=dtype)
 
 
 def model_fingerprint(model: str) -> str:
@@ -126,8 +129,10 @@ def evaluate(
     from voila.baselines import episode_runner  # agents acting on observations, e.g. "rsac"
 
     run_agent = episode_runner(problem, config.planner, config.model)  # None for a belief planner
+    if run_agent is not None and config.model_dtype != "float32":
+        raise ValueError(f"the model dtype applies to learned world models, not to the {config.planner!r} agent")
     if run_agent is None:
-        world_model = world_model or resolve_world_model(problem, config.model, config.device)
+        world_model = world_model or resolve_world_model(problem, config.model, config.device, config.model_dtype)
     header = {"problem": problem.name, **asdict(config), "model_fingerprint": model_fingerprint(config.model)}
     if run_agent is None:
         probe = make_planner(config.planner, problem.task, world_model, seed=config.seed, lam=config.lam)

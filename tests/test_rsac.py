@@ -101,6 +101,19 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
     assert (tmp_path / "resumed" / "curve.png").stat().st_size > 0
 
 
+def test_time_limit_stops_training_with_a_last_curve_point(tmp_path):
+    trainer = _memory_trainer(tmp_path / "run", eval_every=10_000, eval_episodes=4, initial_random_episodes=2,
+                              batch_episodes=8)
+    curve = trainer.train(10_000_000, time_limit_s=1.0)
+    assert 1.0 <= trainer.wall_s < 5.0 and trainer.transitions < 10_000
+    assert curve[-1]["transitions"] == trainer.transitions and len(curve) == 2
+    again = _memory_trainer(tmp_path / "run", eval_every=10_000, eval_episodes=4, initial_random_episodes=2,
+                            batch_episodes=8)
+    assert again.train(10_000_000, time_limit_s=1.0)[-1]["transitions"] == trainer.transitions  # spent: no more
+    with pytest.raises(ValueError, match="time_limit_s"):
+        again.train(100, time_limit_s=0)
+
+
 def test_resume_refuses_another_config_and_reports_corrupt_checkpoints(tmp_path):
     run = tmp_path / "run"
     _memory_trainer(run, eval_every=50, eval_episodes=2).train(20)

@@ -270,9 +270,13 @@ class RSACTrainer:
         return row
 
     # ---------------------------------------------------------------- the loop
-    def train(self, total_transitions: int) -> list[dict]:
-        """Train until ``total_transitions`` environment transitions have been consumed (or a
-        SIGINT / SIGTERM, after which a checkpoint is written). Returns the learning curve."""
+    def train(self, total_transitions: int, time_limit_s: float | None = None) -> list[dict]:
+        """Train until ``total_transitions`` environment transitions have been consumed, or the
+        run's training time (``wall_s``: collection and updates, evaluations not counted, summed
+        over resumes) reaches ``time_limit_s`` at the end of an episode, or a SIGINT / SIGTERM
+        arrives; a checkpoint and a last curve point are written. Returns the learning curve."""
+        if time_limit_s is not None and not time_limit_s > 0:
+            raise ValueError(f"time_limit_s must be > 0 or None, got {time_limit_s}")
         cfg = self.config
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if not self.curve:
@@ -282,7 +286,9 @@ class RSACTrainer:
         bar = tqdm(total=total_transitions, initial=min(self.transitions, total_transitions), unit="tr", disable=not self.progress, desc="rsac")
         start_transitions, start = self.transitions, time.perf_counter()
         with _stop_on_signals() as flag:
-            while self.transitions < total_transitions and not flag["stop"]:
+            while self.transitions < total_transitions and not flag["stop"] and (
+                time_limit_s is None or self.wall_s < time_limit_s
+            ):
                 tick = time.perf_counter()
                 length = self._collect_episode(uniform=self.episodes < cfg.initial_random_episodes)
                 self.updates_due += cfg.updates_per_transition * length

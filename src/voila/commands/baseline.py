@@ -28,8 +28,11 @@ def register(subparsers) -> None:
         type=float,
         default=None,
         help="gradient steps per transition (default 1.0, pomdp-baselines' value; one step on 32 episodes of "
-        "200 steps takes ~0.3 s on one CPU core, so CPU runs of FloorPositioning use 0.1)",
+        "200 steps takes 0.2-0.3 s on one CPU core)",
     )
+    rsac.add_argument("--time-limit", type=float, default=None,
+                      help="stop once the run's training time (seconds, evaluations not counted, summed over "
+                      "resumes) reaches this, e.g. 7200 for the largest budget that trains in two hours")
     rsac.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     rsac.add_argument("--no-progress", action="store_true", help="no progress bar")
     rsac.set_defaults(func=run_rsac)
@@ -64,7 +67,7 @@ def run_rsac(args) -> None:
     )
     if trainer.transitions:
         print(f"resuming {args.out} at {trainer.transitions} transitions")
-    curve = trainer.train(args.transitions)
+    curve = trainer.train(args.transitions, time_limit_s=args.time_limit)
     last = curve[-1]
     print(f"stopped at {trainer.transitions} transitions, {trainer.updates} updates, {trainer.wall_s:.0f} s of training")
     print(

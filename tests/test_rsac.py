@@ -101,7 +101,7 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
     assert (tmp_path / "resumed" / "curve.png").stat().st_size > 0
 
 
-def test_time_limit_stops_training_with_a_last_curve_point(tmp_path):
+def test_time_limit_stops_training_with_a_last_curve_point(tmp_path, capsys):
     trainer = _memory_trainer(tmp_path / "run", eval_every=10_000, eval_episodes=4, initial_random_episodes=2,
                               batch_episodes=8)
     curve = trainer.train(10_000_000, time_limit_s=1.0)
@@ -112,6 +112,11 @@ def test_time_limit_stops_training_with_a_last_curve_point(tmp_path):
     assert again.train(10_000_000, time_limit_s=1.0)[-1]["transitions"] == trainer.transitions  # spent: no more
     with pytest.raises(ValueError, match="time_limit_s"):
         again.train(100, time_limit_s=0)
+    from voila.cli import main
+
+    assert main(["baseline", "rsac", "floor-positioning", "--transitions", "100", "--out", str(tmp_path / "cli"),
+                 "--time-limit", "-5", "--no-progress"]) == 2
+    assert "--time-limit must be > 0" in capsys.readouterr().err and not (tmp_path / "cli").exists()
 
 
 def test_resume_refuses_another_config_and_reports_corrupt_checkpoints(tmp_path):

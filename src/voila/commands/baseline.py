@@ -47,6 +47,8 @@ def run_rsac(args) -> None:
 
     if args.transitions < 1:
         raise ValueError(f"--transitions must be >= 1, got {args.transitions}")
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise ValueError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     problem = make(args.problem)

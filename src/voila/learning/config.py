@@ -4,9 +4,10 @@
 distilled samplers 4 x 1024, likelihood 3 x 256, conv autoencoder with a 2 x 512 MLP to a 64-D
 latent), with schedules of ours, measured on FloorPositioning: the distilled samplers at lr 1e-3
 (at 3e-4 the bfloat16 f_T stayed at 4.7x its teacher's energy distance to the simulator, at 1e-3
-it comes to 0.6x-0.8x), ODE targets from 10 DDIM steps (``voila assess``: within 5% of 25
-steps) and 300 likelihood steps (B = 256 means 65,536 pairs a step); about 20 minutes on 2 CPU
-threads. ``FAST``: small networks and short schedules for a 2-core CPU (under 600 s in all on
+it comes to 0.6x-0.8x), ODE targets from 10 DDIM steps (``voila assess``: the transition
+sampler's distance within 4% of 25 steps; the observation sampler's is 14% above its 25-step
+value, yet f_Z distilled from it comes below it) and 300 likelihood steps (B = 256 means
+65,536 pairs a step); about 20 minutes on 2 CPU threads. ``FAST``: small networks and short schedules for a 2-core CPU (under 600 s in all on
 FloorPositioning), sized for planning: the planner calls f_T, f_Z and l on 10^4-10^5 rows
 many times a second, so small generators also plan faster.
 """

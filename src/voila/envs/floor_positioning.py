@@ -38,42 +38,56 @@ FALSE_GOALS = ((0.0, 0.25), (2.0, 0.75))
 
 
 @functools.lru_cache(maxsize=64)
-def action_deltas(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    """The displacement of each action: ``[9, 2]``, row k = 0.05 * ((k % 3) - 1, (k // 3) - 1).
+def action_deltas(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """The displacement of each action as two columns ``[9], [9]``: 0.05 * ((k % 3) - 1) and
+    0.05 * ((k // 3) - 1).
 
     Cached per (dtype, device), like the other constant tables here: callers must not write to it.
     """
     k = torch.arange(NUM_ACTIONS, device=device)
-    return torch.stack([(k % 3) - 1, (k // 3) - 1], dim=1).to(dtype) * STEP
+    return ((k % 3) - 1).to(dtype) * STEP, ((k // 3) - 1).to(dtype) * STEP
 
 
-def on_lower_floor(states: torch.Tensor) -> torch.Tensor:
-    """``[B, 2] -> [B]`` bool: y <= 0.5."""
-    return states[:, 1] <= MIDDLE_WALL_Y
+def attempted_moves(x: torch.Tensor, y: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The end point of each move before any blocking: ``[B], [B], [B] -> [B], [B]``."""
+    dx, dy = action_deltas(x.dtype, x.device)
+    return x + dx.index_select(0, actions), y + dy.index_select(0, actions)
 
 
-def goal_centres(lower_floor: torch.Tensor, goals: Sequence[Sequence[float]], like: torch.Tensor) -> torch.Tensor:
-    """The centre of each state's floor's goal, exact in ``like``'s dtype: ``[B] -> [B, 2]``.
+def columns(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """x and y of ``states [B, 2]`` as two ``[B]`` views (strided: elementwise tests on them are
+    faster than a transposing copy first)."""
+    return states[:, 0], states[:, 1]
 
-    ``goals`` is ((x, y) of the lower floor's goal, (x, y) of the upper floor's goal).
+
+def goal_offsets(
+    x: torch.Tensor, y: torch.Tensor, lower_floor: torch.Tensor, goals: Sequence[Sequence[float]]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(x, y) minus the centre of each point's floor's goal, in ``x``'s dtype: ``[B] x 3 -> [B], [B]``.
+
+    ``goals`` is ((x, y) of the lower floor's goal, (x, y) of the upper's). (Both differences are
+    taken and one kept: a ``where`` between two 0-d tensors is several times slower on CPU.)
     """
-    lower_goal, upper_goal = _goal_table(tuple(map(tuple, goals)), like.dtype, like.device)
-    return torch.where(lower_floor[:, None], lower_goal, upper_goal)
+    (lower_x, lower_y), (upper_x, upper_y) = goals
+    return torch.where(lower_floor, x - lower_x, x - upper_x), torch.where(lower_floor, y - lower_y, y - upper_y)
 
 
-@functools.lru_cache(maxsize=64)
-def _goal_table(goals: tuple, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    return torch.tensor(goals, dtype=dtype, device=device)
+def in_goal(
+    x: torch.Tensor, y: torch.Tensor, lower_floor: torch.Tensor, goals: Sequence[Sequence[float]]
+) -> torch.Tensor:
+    """Goal test of the points (x, y) against the goal of each point's floor: ``[B] x 3 -> [B]``
+    bool. ``goals`` as in :func:`goal_offsets`."""
+    dx, dy = goal_offsets(x, y, lower_floor, goals)
+    return dx * dx + dy * dy + GOAL_EPS <= GOAL_RADIUS_SQ
 
 
-def in_goal(points: torch.Tensor, lower_floor: torch.Tensor, goals: Sequence[Sequence[float]]) -> torch.Tensor:
-    """Goal test of ``points [B, 2]`` against the goal of each point's floor: ``-> [B]`` bool.
+def _walls_by_x() -> tuple[tuple[float, tuple[tuple[float, float], ...]], ...]:
+    """SHORT_WALLS grouped by their x: ((x, ((y_lo, y_hi), ...)), ...)."""
+    xs = sorted({wx for wx, _, _ in SHORT_WALLS})
+    return tuple((wx, tuple((lo, hi) for x, lo, hi in SHORT_WALLS if x == wx)) for wx in xs)
 
-    ``goals`` as in :func:`goal_centres`.
-    """
-    centres = goal_centres(lower_floor, goals, points)
-    dist_sq = ((points - centres) ** 2).sum(dim=1)
-    return dist_sq + GOAL_EPS <= GOAL_RADIUS_SQ
+
+WALLS_BY_X = _walls_by_x()
 
 
 def next_states_of(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -82,25 +96,27 @@ def next_states_of(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     A move is blocked (state unchanged) if its end point leaves the arena, crosses the middle
     wall, or crosses a short wall's x while the start or end y lies strictly inside that wall's
     band; a move whose end point is in the true goal of the robot's floor is never blocked.
-    (The loop runs over the 4 walls, each test on [B] against Python constants: broadcasting
-    [B, 4] comparisons is several times slower on CPU.)
+    (The tests run on [B] columns against Python constants, a loop over the walls' x positions:
+    broadcasting [B, 4] comparisons is several times slower on CPU.)
     """
-    attempted = states + action_deltas(states.dtype, states.device)[actions]
-    cx, cy = states.t().contiguous()  # contiguous columns: strided comparisons are slower
-    nx, ny = attempted.t().contiguous()
+    cx, cy = columns(states)
+    nx, ny = attempted_moves(cx, cy, actions)
+    lower = cy <= MIDDLE_WALL_Y
     blocked = (nx < 0) | (nx > ARENA_WIDTH) | (ny < 0) | (ny > ARENA_HEIGHT)
-    blocked |= ((cy <= MIDDLE_WALL_Y) & (ny > MIDDLE_WALL_Y)) | ((cy >= MIDDLE_WALL_Y) & (ny < MIDDLE_WALL_Y))
-    for wx, lo, hi in SHORT_WALLS:
+    blocked |= (lower & (ny > MIDDLE_WALL_Y)) | ((cy >= MIDDLE_WALL_Y) & (ny < MIDDLE_WALL_Y))
+    for wx, bands in WALLS_BY_X:
         crosses_x = ((cx <= wx) & (nx > wx)) | ((cx >= wx) & (nx < wx))
-        in_band = ((cy > lo) & (cy < hi)) | ((ny > lo) & (ny < hi))
+        in_band = torch.zeros_like(blocked)
+        for lo, hi in bands:
+            in_band |= ((cy > lo) & (cy < hi)) | ((ny > lo) & (ny < hi))
         blocked |= crosses_x & in_band
-    passes = ~blocked | in_goal(attempted, on_lower_floor(states), TRUE_GOALS)
-    return torch.where(passes[:, None], attempted, states)
+    passes = ~blocked | in_goal(nx, ny, lower, TRUE_GOALS)
+    return torch.stack([torch.where(passes, nx, cx), torch.where(passes, ny, cy)], dim=1)
 
 
 def observation_means(states: torch.Tensor) -> torch.Tensor:
     """Noise-free readings [left, down, right, up] of ``states [B, 2] -> [B, 4]`` (strict tests)."""
-    x, y = states.t().contiguous()
+    x, y = states.t().contiguous()  # contiguous columns: these many tests are faster on them
     left, right = x, ARENA_WIDTH - x
     for wx, lo, hi in SHORT_WALLS:
         in_band = (y > lo) & (y < hi)
@@ -188,16 +204,18 @@ class FloorPositioningTask(Task):
     def is_terminal(self, next_states: torch.Tensor) -> torch.Tensor:
         """In the true goal of the state's floor: ``[B, 2] -> [B]`` bool."""
         check_states(next_states, 2, "next_states")
-        return in_goal(next_states, on_lower_floor(next_states), self.true_goals)
+        x, y = columns(next_states)
+        return in_goal(x, y, y <= MIDDLE_WALL_Y, self.true_goals)
 
     def reward(self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
         """R(s, a, s'): ``[B, 2], [B], [B, 2] -> [B]``."""
         check_states(states, 2)
         check_actions(actions, NUM_ACTIONS, states.shape[0])
         check_states(next_states, 2, "next_states")
-        lower = on_lower_floor(states)
-        attempted = states + action_deltas(states.dtype, states.device)[actions]
-        entered_false = ~in_goal(states, lower, self.false_goals) & in_goal(attempted, lower, self.false_goals)
+        x, y = columns(states)
+        lower = y <= MIDDLE_WALL_Y
+        attempted_x, attempted_y = attempted_moves(x, y, actions)
+        entered_false = in_goal(attempted_x, attempted_y, lower, self.false_goals) & ~in_goal(x, y, lower, self.false_goals)
         ongoing = self.step_reward + self.false_goal_reward * entered_false.to(states.dtype)
         return torch.where(self.is_terminal(next_states), self.goal_reward, ongoing)
 
@@ -208,9 +226,11 @@ class FloorPositioningTask(Task):
         whose square of half-width h = 0.05 n around the state touches the disc (at least 1).
         Value = n - 1 step rewards, then the goal reward, discounted; terminal states are worth 0.
         """
-        centres = goal_centres(on_lower_floor(states), self.true_goals, states)
-        offset = (states - centres).abs()
-        a, b = offset.amax(dim=1), offset.amin(dim=1)
+        x, y = columns(states)
+        dx, dy = goal_offsets(x, y, y <= MIDDLE_WALL_Y, self.true_goals)
+        terminal = dx * dx + dy * dy + GOAL_EPS <= GOAL_RADIUS_SQ  # in_goal, from the same offsets
+        dx, dy = dx.abs(), dy.abs()
+        a, b = torch.maximum(dx, dy), torch.minimum(dx, dy)
         r = math.sqrt(GOAL_RADIUS_SQ - GOAL_EPS)
         # h >= b: the square's nearest point differs from the centre in one axis only: h = a - r;
         # h < b: it is the square's corner: (a - h)^2 + (b - h)^2 = r^2.
@@ -220,4 +240,4 @@ class FloorPositioningTask(Task):
         g = self.discount
         discounted_n_minus_1 = g ** (n - 1)
         value = self.step_reward * (1 - discounted_n_minus_1) / (1 - g) + discounted_n_minus_1 * self.goal_reward
-        return torch.where(self.is_terminal(states), torch.zeros_like(value), value)
+        return torch.where(terminal, 0.0, value)

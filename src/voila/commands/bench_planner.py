@@ -3,8 +3,11 @@
 Both planners plan from the problem's initial belief with the true model for the same budget,
 after a warm-up, ``--runs`` times each; the JSON reports medians. Rates per wall-clock second
 (``*_per_s``, the ratio the issue asks for) sit beside rates per CPU-second of the process
-(``*_per_cpu_s``) and the share of a core the process got (``cpu_share``): on a shared machine
-the wall-clock rates fall with the load, the CPU-time rates much less. A *simulation step* is one
+(``*_per_cpu_s``, with ``--workers`` the worker processes' CPU time included) and the share of a
+core the planner got (``cpu_share``): on a shared machine the wall-clock rates fall with the
+load, the CPU-time rates much less. ``--workers 2`` measures VOPP's root parallelisation (one
+single-threaded tree per process, ``VOPPConfig.num_workers``); ``--profile`` always profiles one
+single-process plan. A *simulation step* is one
 world-model transition taken inside the search (tree descent and rollout alike): VOPP reports
 it in ``info["sim_steps"]``; for POMCP the pomdp_py transition model below counts its calls.
 
@@ -20,7 +23,7 @@ import json
 import random
 import statistics
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import torch
 
@@ -172,7 +175,7 @@ def run_vopp(problem, config: VOPPConfig, budget_s: float, runs: int, seed: int)
     for _ in range(runs):
         cpu = time.process_time()
         _, info = planner.plan(belief, budget_s)
-        cpu = time.process_time() - cpu
+        cpu = time.process_time() - cpu + info.get("cpu_s", 0.0)  # + the worker processes' CPU time
         results.append(
             {
                 "sim_steps_per_s": info["sim_steps"] / info["time_s"],
@@ -246,6 +249,10 @@ def register(bench_subparsers) -> None:
     parser.add_argument("--max-depth", type=int, default=VOPPConfig.max_depth, help="VOPP's maximum search depth")
     parser.add_argument("--pomcp-depth", type=int, default=VOPPConfig.max_depth, help="POMCP's max_depth")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    parser.add_argument(
+        "--workers", type=int, default=VOPPConfig.num_workers,
+        help="VOPP worker processes (root parallelisation, one thread each; 2 on a 2-core CPU)",
+    )
     parser.add_argument("--device", default="cpu", help="torch device of VOPP")
     parser.add_argument("--dtype", default="float32", choices=["float32", "float64"], help="VOPP's float dtype")
     parser.add_argument("--seed", type=int, default=0)
@@ -269,6 +276,7 @@ def run(args) -> None:
         device=args.device,
         dtype=getattr(torch, args.dtype),
         seed=args.seed,
+        num_workers=args.workers,
     )
     vopp = run_vopp(problem, config, args.budget, args.runs, args.seed)
     result = {
@@ -278,11 +286,12 @@ def run(args) -> None:
         "torch_threads": torch.get_num_threads(),
         "device": args.device,
         "num_parallel_sims": config.num_parallel_sims,
+        "num_workers": config.num_workers,
         **vopp,
         "vopp_config": {k: (str(v) if isinstance(v, torch.dtype) else v) for k, v in asdict(config).items()},
     }
     if args.profile:
-        result["profile"] = profile_vopp(problem, config, args.budget, args.seed)
+        result["profile"] = profile_vopp(problem, replace(config, num_workers=1), args.budget, args.seed)
     if not args.no_reference:
         if args.problem != "floor-positioning":
             raise SystemExit("the pomdp_py reference exists for floor-positioning only; pass --no-reference")

@@ -74,6 +74,7 @@ from dataclasses import dataclass
 import torch
 
 from voila.belief import ParticleBelief
+from voila.planning import parallel
 from voila.planning.base import Planner
 from voila.planning.tree import LEAF_ESTIMATES, ROOT, SINK, BeliefTree
 from voila.pomdp import Task, WorldModel, unchecked
@@ -108,6 +109,7 @@ class VOPPConfig:
     leaf_estimate: str = "min"  # H(b) from the arrivals' leaf values: "min" or "mean"
     max_simulations: int | None = None  # stop after this many simulations (None: time budget only)
     device: str | None = None  # torch device of the search; None: the belief's device
+    num_workers: int = 1  # CPU root parallelisation: processes growing a tree each, one thread each (planning/parallel.py)
     dtype: torch.dtype = torch.float32  # float dtype of states, preferences and values (running sums are float64)
     seed: int = 0  # seed of the planner's random generator
 
@@ -126,6 +128,11 @@ class VOPPConfig:
             (self.leaf_estimate in LEAF_ESTIMATES, f"leaf_estimate must be one of {LEAF_ESTIMATES}, got {self.leaf_estimate!r}"),
             (self.max_simulations is None or self.max_simulations >= 1, "max_simulations must be >= 1 or None"),
             (self.dtype.is_floating_point, f"dtype must be a float dtype, got {self.dtype}"),
+            (self.num_workers >= 1, f"num_workers must be >= 1, got {self.num_workers}"),
+            (
+                self.num_workers == 1 or self.device in (None, "cpu"),
+                f"num_workers > 1 parallelises over CPU cores; on device {self.device!r} use num_workers=1",
+            ),
         ]
         for ok, message in checks:
             if not ok:
@@ -159,12 +166,19 @@ class VOPP(Planner):
         self.tree: BeliefTree | None = None
         self._generator: torch.Generator | None = None
         self._backup_s_per_level = 0.0  # running estimate, to stop the descent in time
+        self._workers: parallel.WorkerPool | None = None  # num_workers > 1: started here, not in the first plan's budget
+        self._worker_key: int | None = None  # this planner's id in its worker pool
+        if config.num_workers > 1:
+            self._workers = parallel.worker_pool(task, world_model, config.num_workers)
+            self._worker_key = parallel.register_planner(self, self._workers)
 
     # --- public API -----------------------------------------------------------------------
     def plan(self, belief: ParticleBelief, time_budget_s: float) -> tuple[int, dict]:
         start = time.perf_counter()
         self._check_inputs(belief, time_budget_s)
         cfg = self.config
+        if cfg.num_workers > 1:
+            return self._plan_in_workers(belief, time_budget_s, start)
         device = torch.device(cfg.device) if cfg.device is not None else belief.particles.device
         if belief.particles.device != device:
             belief = belief.to(device)
@@ -208,7 +222,38 @@ class VOPP(Planner):
 
     def root_value(self) -> float:
         """V(root) of the last tree: the log-sum-exp of the root's preferences."""
+        if self.tree is None:
+            raise RuntimeError("root_value needs a plan first (and a single-process planner: num_workers=1)")
         return float(self._values(torch.tensor([ROOT], device=self.tree.device))[0])
+
+    def _plan_in_workers(self, belief: ParticleBelief, time_budget_s: float, start: float) -> tuple[int, dict]:
+        """``plan`` by root parallelisation: every worker process grows its own tree from
+        ``belief`` for the budget; the root preferences are combined by visits
+        (:func:`~voila.planning.parallel.combine_roots`)."""
+        if belief.particles.device.type != "cpu":
+            raise ValueError(f"num_workers > 1 plans on the CPU; the belief is on {belief.particles.device}")
+        cfg = self.config
+        remaining = time_budget_s - (time.perf_counter() - start)
+        replies = self._workers.plan(
+            self._worker_key, parallel.worker_configs(cfg, cfg.num_workers), belief, max(remaining, 1e-3)
+        )
+        infos = [info for info, _ in replies]
+        root_psi = parallel.combine_roots(
+            torch.tensor([info["root_psi"] for info in infos], dtype=torch.float64),
+            torch.tensor([visits for _, visits in replies], dtype=torch.float64),
+        )
+        action = int(torch.where(torch.isnan(root_psi), -torch.inf, root_psi).argmax())
+        info = {
+            key: sum(i[key] for i in infos)
+            for key in ("simulations", "sim_steps", "tree_nodes", "action_nodes", "iterations", "cpu_s")
+        }
+        info.update(
+            max_depth=max(i["max_depth"] for i in infos),
+            time_s=time.perf_counter() - start,
+            root_psi=root_psi.tolist(),
+            workers=cfg.num_workers,
+        )
+        return action, info
 
     # --- setup ----------------------------------------------------------------------------
     def _check_inputs(self, belief: ParticleBelief, time_budget_s: float) -> None:

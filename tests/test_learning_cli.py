@@ -82,3 +82,17 @@ def test_evaluate_plans_with_a_bfloat16_learned_model(trained, capsys):
     capsys.readouterr()
     assert main(["evaluate", "floor-positioning", "--model", "true", "--model-dtype", "bfloat16", "--episodes", "1"]) == 2
     assert "learned models only" in capsys.readouterr().err
+
+
+def test_evaluate_plans_with_a_learned_model_in_worker_processes(trained):
+    from voila.planning import parallel
+
+    path = trained / "eval_w2.json"
+    try:
+        assert main(["evaluate", "floor-positioning", "--planner", "vopp", "--model", str(trained / "m"),
+                     "--workers", "2", "--episodes", "1", "--planning-time", "0.1", "--particles", "200",
+                     "--json", str(path)]) == 0
+    finally:
+        parallel.shutdown_workers()
+    rep = json.loads(path.read_text())
+    assert rep["config"]["workers"] == 2 and rep["episodes"] == 1 and rep["per_episode"][0]["steps"] >= 1

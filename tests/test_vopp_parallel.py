@@ -90,3 +90,17 @@ def test_workers_need_picklable_models_and_the_cpu():
         voila.VOPPConfig(num_workers=2, device="cuda")
     with pytest.raises(ValueError, match="num_workers must be >= 1"):
         voila.VOPPConfig(num_workers=0)
+
+
+def test_cli_evaluate_plans_with_workers_and_refuses_them_for_greedy(tmp_path, capsys):
+    from voila.cli import main
+
+    path = tmp_path / "w2.json"
+    assert main(["evaluate", "floor-positioning", "--planner", "vopp", "--workers", "2", "--episodes", "1",
+                 "--planning-time", "0.1", "--particles", "200", "--json", str(path)]) == 0
+    report = __import__("json").loads(path.read_text())
+    assert report["config"]["workers"] == 2 and report["config"]["planner_options"]["num_workers"] == 2
+    assert report["episodes"] == 1
+    capsys.readouterr()
+    assert main(["evaluate", "floor-positioning", "--planner", "greedy", "--workers", "2", "--episodes", "1"]) == 2
+    assert "runs in one process" in capsys.readouterr().err

@@ -21,6 +21,8 @@ def add_evaluation_options(parser, episodes: int, planning_time: float, planner:
                         help="dtype of a learned model's networks (bfloat16 uses AMX / tensor cores)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch CPU threads (default: torch's; 1 is best on a shared 2-core machine)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="planner processes, one thread each (vopp's root parallelisation; 2 on a 2-core CPU)")
 
 
 def apply_threads(args) -> None:
@@ -42,6 +44,7 @@ def config_from(args) -> EvaluationConfig:
         lam=args.lam,
         device=args.device,
         model_dtype=args.model_dtype,
+        workers=args.workers,
     )
 
 

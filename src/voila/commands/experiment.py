@@ -18,13 +18,15 @@ def add_experiment_options(parser, defaults: ExperimentConfig) -> None:
     parser.add_argument("--lam", type=float, default=defaults.lam, help="lambda of the filter")
     parser.add_argument("--device", default=defaults.device, help="torch device")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    parser.add_argument("--workers", type=int, default=defaults.workers,
+                        help="planner processes, one thread each (vopp's root parallelisation)")
 
 
 def config_from(args, problem: str) -> ExperimentConfig:
     return ExperimentConfig(problem=problem, profile=args.profile, transitions=args.transitions, seed=args.seed,
                             episodes=args.episodes, variant_episodes=args.variant_episodes,
                             planning_time_s=args.planning_time, planner=args.planner,
-                            num_particles=args.particles, lam=args.lam, device=args.device)
+                            num_particles=args.particles, lam=args.lam, device=args.device, workers=args.workers)
 
 
 def register(subparsers) -> None:

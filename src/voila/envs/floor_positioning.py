@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import torch
 
+from voila.ops import select
 from voila.pomdp import Task, WorldModel, check_actions, check_observations, check_states, default_device
 
 ARENA_WIDTH = 2.0
@@ -66,10 +67,10 @@ def goal_offsets(
     """(x, y) minus the centre of each point's floor's goal, in ``x``'s dtype: ``[B] x 3 -> [B], [B]``.
 
     ``goals`` is ((x, y) of the lower floor's goal, (x, y) of the upper's). (Both differences are
-    taken and one kept: a ``where`` between two 0-d tensors is several times slower on CPU.)
+    taken and one kept, branch-free: :func:`voila.ops.select`.)
     """
     (lower_x, lower_y), (upper_x, upper_y) = goals
-    return torch.where(lower_floor, x - lower_x, x - upper_x), torch.where(lower_floor, y - lower_y, y - upper_y)
+    return select(lower_floor, x - lower_x, x - upper_x), select(lower_floor, y - lower_y, y - upper_y)
 
 
 def in_goal(
@@ -111,23 +112,25 @@ def next_states_of(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
             in_band |= ((cy > lo) & (cy < hi)) | ((ny > lo) & (ny < hi))
         blocked |= crosses_x & in_band
     passes = ~blocked | in_goal(nx, ny, lower, TRUE_GOALS)
-    return torch.stack([torch.where(passes, nx, cx), torch.where(passes, ny, cy)], dim=1)
+    return torch.stack([select(passes, nx, cx), select(passes, ny, cy)], dim=1)
 
 
 def observation_means(states: torch.Tensor) -> torch.Tensor:
     """Noise-free readings [left, down, right, up] of ``states [B, 2] -> [B, 4]`` (strict tests)."""
     x, y = states.t().contiguous()  # contiguous columns: these many tests are faster on them
+    readings = torch.empty(states.shape[0], 4, dtype=states.dtype, device=states.device)  # stack() is 10x slower
     left, right = x, ARENA_WIDTH - x
     for wx, lo, hi in SHORT_WALLS:
         in_band = (y > lo) & (y < hi)
-        left = torch.where(in_band & (x > wx), torch.minimum(left, x - wx), left)
-        right = torch.where(in_band & (x < wx), torch.minimum(right, wx - x), right)
+        left = select(in_band & (x > wx), torch.minimum(left, x - wx), left)
+        right = select(in_band & (x < wx), torch.minimum(right, wx - x), right)
     under_middle_wall = (x > 0) & (x < ARENA_WIDTH)
-    down = torch.where(under_middle_wall & (y > MIDDLE_WALL_Y), torch.minimum(y, y - MIDDLE_WALL_Y), y)
-    up = torch.where(
+    readings[:, 0], readings[:, 2] = left, right
+    readings[:, 1] = select(under_middle_wall & (y > MIDDLE_WALL_Y), torch.minimum(y, y - MIDDLE_WALL_Y), y)
+    readings[:, 3] = select(
         under_middle_wall & (y < MIDDLE_WALL_Y), torch.minimum(ARENA_HEIGHT - y, MIDDLE_WALL_Y - y), ARENA_HEIGHT - y
     )
-    return torch.stack([left, down, right, up], dim=1)
+    return readings
 
 
 class FloorPositioningWorld(WorldModel):
@@ -217,7 +220,7 @@ class FloorPositioningTask(Task):
         attempted_x, attempted_y = attempted_moves(x, y, actions)
         entered_false = in_goal(attempted_x, attempted_y, lower, self.false_goals) & ~in_goal(x, y, lower, self.false_goals)
         ongoing = self.step_reward + self.false_goal_reward * entered_false.to(states.dtype)
-        return torch.where(self.is_terminal(next_states), self.goal_reward, ongoing)
+        return select(self.is_terminal(next_states), torch.full_like(ongoing, self.goal_reward), ongoing)
 
     def heuristic_value(self, states: torch.Tensor) -> torch.Tensor:
         """An optimistic value of a known state, walls ignored: ``[B, 2] -> [B]``.
@@ -235,9 +238,9 @@ class FloorPositioningTask(Task):
         # h >= b: the square's nearest point differs from the centre in one axis only: h = a - r;
         # h < b: it is the square's corner: (a - h)^2 + (b - h)^2 = r^2.
         corner = ((a + b) - torch.sqrt((2 * r**2 - (a - b) ** 2).clamp(min=0))) / 2
-        h = torch.where(a - r >= b, a - r, corner)
+        h = select(a - r >= b, a - r, corner)
         n = torch.ceil(h / STEP - 1e-6).clamp(min=1)
         g = self.discount
         discounted_n_minus_1 = g ** (n - 1)
         value = self.step_reward * (1 - discounted_n_minus_1) / (1 - g) + discounted_n_minus_1 * self.goal_reward
-        return torch.where(terminal, 0.0, value)
+        return select(terminal, torch.zeros_like(value), value)

@@ -39,6 +39,7 @@ class EvaluationConfig:
     lam: float = 1.0  # lambda of the SIR filter
     device: str = "cpu"  # where the belief and the planner run
     model_dtype: str = "float32"  # a learned model's network dtype: "float32" or "bfloat16" (AMX / tensor cores)
+    workers: int = 1  # planner processes (VOPP's root parallelisation, VOPPConfig.num_workers)
 
 
 def resolve_world_model(problem: Problem, model: str, device: str = "cpu", dtype: str = "float32") -> WorldModel:
@@ -131,11 +132,15 @@ def evaluate(
     run_agent = episode_runner(problem, config.planner, config.model)  # None for a belief planner
     if run_agent is not None and config.model_dtype != "float32":
         raise ValueError(f"the model dtype applies to learned world models, not to the {config.planner!r} agent")
+    if run_agent is not None and config.workers != 1:
+        raise ValueError(f"workers apply to planners, not to the {config.planner!r} agent")
     if run_agent is None:
         world_model = world_model or resolve_world_model(problem, config.model, config.device, config.model_dtype)
     header = {"problem": problem.name, **asdict(config), "model_fingerprint": model_fingerprint(config.model)}
     if run_agent is None:
-        probe = make_planner(config.planner, problem.task, world_model, seed=config.seed, lam=config.lam)
+        probe = make_planner(
+            config.planner, problem.task, world_model, seed=config.seed, lam=config.lam, workers=config.workers
+        )
         header["planner_options"] = planner_options(probe)
     done: list[dict] = []
     log_path = Path(str(json_path) + ".episodes.jsonl") if json_path else None
@@ -153,7 +158,9 @@ def evaluate(
         if run_agent is not None:
             result = run_agent(seed)
         else:
-            planner = make_planner(config.planner, problem.task, world_model, seed=seed, lam=config.lam)
+            planner = make_planner(
+                config.planner, problem.task, world_model, seed=seed, lam=config.lam, workers=config.workers
+            )
             generator = torch.Generator(config.device).manual_seed(seed + 2)
             belief = problem.initial_belief(config.num_particles, generator=generator, device=config.device)
             result = run_episode(

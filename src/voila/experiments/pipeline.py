@@ -67,6 +67,7 @@ class ExperimentConfig:
     num_particles: int = 5000  # particles of the agent's belief
     lam: float = 1.0  # lambda of the SIR filter (and of the planner's branch weights)
     device: str = "cpu"  # where the models, belief and planner run
+    workers: int = 1  # planner processes (VOPP's root parallelisation, VOPPConfig.num_workers)
     train_override: str = ""  # JSON merged into the training profile, e.g. '{"likelihood": {"steps": 100}}'
 
 
@@ -95,7 +96,8 @@ def _dataset(cfg: ExperimentConfig, directory: Path):
 
 def _evaluation(cfg: ExperimentConfig, problem, model: str, path: Path, episodes: int, world_model=None) -> dict:
     config = EvaluationConfig(planner=cfg.planner, model=model, episodes=episodes, planning_time_s=cfg.planning_time_s,
-                              seed=cfg.seed, num_particles=cfg.num_particles, lam=cfg.lam, device=cfg.device)
+                              seed=cfg.seed, num_particles=cfg.num_particles, lam=cfg.lam, device=cfg.device,
+                              workers=cfg.workers)
     # evaluate() resumes from the episode log when config and model fingerprint match
     return evaluate(problem, config, json_path=path, world_model=world_model)
 
@@ -187,7 +189,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path) -> dict:
         variant_md = f"\n\nTask variant ({variant_name}: {options}):\n\n" + variant_md
 
     # figures: one learned-model episode with its particles, and the training losses
-    planner = make_planner(cfg.planner, problem.task, learned, seed=cfg.seed, lam=cfg.lam)
+    planner = make_planner(cfg.planner, problem.task, learned, seed=cfg.seed, lam=cfg.lam, workers=cfg.workers)
     belief = problem.initial_belief(cfg.num_particles, generator=torch.Generator(cfg.device).manual_seed(cfg.seed + 2),
                                     device=cfg.device)
     episode = run_episode(problem, planner, learned, belief, planning_time_s=cfg.planning_time_s,

@@ -43,6 +43,8 @@ from collections.abc import Sequence
 
 import torch
 
+from voila.ops import select
+
 SINK = 0  # row of the sink belief node (its action nodes are flat ids 0 .. A - 1)
 ROOT = 1  # row of the root belief node
 LEAF_ESTIMATES = ("min", "mean")  # how a node combines its arrivals' leaf values into H(b)
@@ -190,12 +192,12 @@ class BeliefTree:
         if self.leaf_mode == "min":
             self.tables["leaf_total"].scatter_reduce_(0, nodes, torch.where(arrived, leaf_values, torch.inf), "amin")
         else:
-            self.tables["leaf_total"].index_add_(0, nodes, torch.where(arrived, leaf_values, 0.0))
+            self.tables["leaf_total"].index_add_(0, nodes, select(arrived, leaf_values, torch.zeros_like(leaf_values)))
 
     def leaf_estimate(self, nodes: torch.Tensor) -> torch.Tensor:
         """H(b) of ``nodes [B]``: the minimum or the mean of the arrivals' leaf values (0 before the
         first arrival): ``-> [B]`` float64."""
         total = self.tables["leaf_total"].index_select(0, nodes)
         if self.leaf_mode == "min":
-            return torch.where(total == torch.inf, 0.0, total)
+            return torch.nan_to_num(total, posinf=0.0)  # (a where on total == inf is 20x slower on CPU)
         return total / self.tables["visits"].index_select(0, nodes).clamp(min=1)

@@ -74,6 +74,7 @@ from dataclasses import dataclass
 import torch
 
 from voila.belief import ParticleBelief
+from voila.ops import select
 from voila.planning import parallel
 from voila.planning.base import Planner
 from voila.planning.tree import LEAF_ESTIMATES, ROOT, SINK, BeliefTree
@@ -328,7 +329,8 @@ class VOPP(Planner):
         weights = _exp_shifted(columns, columns.amax(dim=0, keepdim=True))
         cumulative = torch.cumsum(weights, dim=0)
         u = torch.rand(1, logits.shape[0], generator=self._generator, device=logits.device, dtype=logits.dtype)
-        return (cumulative < u * cumulative[-1:]).sum(dim=0).clamp_(max=self.num_actions - 1)
+        below = torch.lt(cumulative, u * cumulative[-1:], out=torch.empty_like(cumulative))  # 0/1 floats: summing bools converts them first
+        return below.sum(dim=0).long().clamp_(max=self.num_actions - 1)
 
     def _step_level(
         self, nodes: torch.Tensor, states: torch.Tensor, active: torch.Tensor
@@ -356,9 +358,13 @@ class VOPP(Planner):
         rewards = task.reward(states, actions, next_states)
         going_on = active & ~task.is_terminal(next_states)
 
-        # Group by action node u * A + a, the simulations that go on first within each group.
-        key, order = torch.sort((nodes * self.num_actions + actions) * 2 + (~going_on).long())
-        action_node = key >> 1
+        # Group by action node u * A + a, the simulations that go on first within each group (the
+        # sort keys in int32 while they fit: sorting them is twice as fast as int64 on CPU).
+        key = (nodes * self.num_actions + actions) * 2 + (~going_on).long()
+        if tree.capacity * self.num_actions * 2 <= torch.iinfo(torch.int32).max:
+            key = key.int()
+        key, order = torch.sort(key)
+        action_node = (key >> 1).long()
         actions, next_states, rewards, active, going_on = (
             x.index_select(0, order) for x in (actions, next_states, rewards, active, going_on)
         )
@@ -367,7 +373,7 @@ class VOPP(Planner):
         group_size = group_size.index_select(0, group)
         rank = torch.arange(n, device=device) - group_start
         tree.flat("action_visits").index_add_(0, action_node, active.double())
-        tree.flat("action_return").index_add_(0, action_node, torch.where(active, rewards.double(), 0.0))
+        tree.flat("action_return").index_add_(0, action_node, select(active, rewards.double(), torch.zeros_like(rewards, dtype=torch.float64)))
 
         # Progressive widening for every group at once.
         visits = tree.flat("action_visits").index_select(0, action_node)
@@ -459,10 +465,14 @@ class VOPP(Planner):
 
     # --- backup ---------------------------------------------------------------------------
     def _log_sum_exp(self, psi: torch.Tensor) -> torch.Tensor:
-        """V = (1/eta) log sum_a exp(eta Psi[:, a]): ``[B, A] -> [B]``."""
-        scaled = psi * self.config.eta
-        top = scaled.amax(dim=1, keepdim=True)
-        return (top[:, 0] + torch.log(_exp_shifted(scaled, top).sum(dim=1))) / self.config.eta
+        """V = (1/eta) log sum_a exp(eta Psi[:, a]): ``[B, A] -> [B]``.
+
+        On the transposed ``[A, B]`` copy, as in :meth:`_sample_actions` (reductions along a row of
+        9 are slow on CPU); the clamp in ``_exp_shifted`` keeps exp off denormals, where
+        ``torch.logsumexp`` is twice as slow."""
+        scaled = (psi * self.config.eta).t().contiguous()
+        top = scaled.amax(dim=0, keepdim=True)
+        return (top[0] + torch.log(_exp_shifted(scaled, top).sum(dim=0))) / self.config.eta
 
     def _prior(self, nodes: torch.Tensor) -> torch.Tensor:
         """Preference of an unexpanded action, H(b) + (1/eta) log(1/|A|): ``[B] -> [B, 1]``."""
@@ -499,7 +509,10 @@ class VOPP(Planner):
             nodes = self._distinct(nodes)
             action_visits = tree["action_visits"].index_select(0, nodes)
             psi, prior, expanded = self._effective_psi(nodes, action_visits)
-            q = (tree["action_return"].index_select(0, nodes) / action_visits.clamp(min=1)).to(self.config.dtype)
+            # Q in the search dtype (float64 division is 4x slower); the running sums stay float64.
+            q = tree["action_return"].index_select(0, nodes).to(self.config.dtype) / action_visits.to(
+                self.config.dtype
+            ).clamp_(min=1)
             psi = torch.lerp(prior.expand(-1, self.num_actions), psi - self._log_sum_exp(psi)[:, None] + q, expanded)
             tree["psi"].index_copy_(0, nodes, psi)
             weighted = tree["visits"].index_select(0, nodes) * self._log_sum_exp(psi).double()

@@ -43,6 +43,12 @@ keeps its preferences until a simulation passes it again. Planning stops at the 
 (a descent stops early when the remaining time only covers the backup) or at
 ``max_simulations``.
 
+Root parallelisation (``num_workers > 1``, CPU only): that many worker processes, one thread
+each, grow one tree each from the belief with seeds of their own for the same budget (and
+``max_simulations`` each); the root's Psi are combined by visits and ``info`` sums the counts
+(see :mod:`voila.planning.parallel`). One process leaves a second core mostly idle (many passes
+are too short to split, sorts and scatters run on one thread); two workers double the rate.
+
 Leaf valuation: a state arriving at a node is valued by the task's ``heuristic_value`` (or 0
 when the task has none, or with ``leaf_value="zero"``); the node's leaf estimate H(b) is the
 minimum over its arrivals (``leaf_estimate="min"``, the default) or their mean (``"mean"``).
@@ -151,7 +157,9 @@ class VOPP(Planner):
     ``(action, info)``: ``action`` a plain int (argmax_a Psi(root, a)) and ``info`` with
     ``simulations``, ``sim_steps`` (world-model transitions inside the search), ``max_depth``
     (deepest level reached), ``tree_nodes`` (belief nodes), ``action_nodes``, ``iterations``,
-    ``time_s`` and ``root_psi`` (Psi(root, .), NaN for unexpanded actions).
+    ``time_s`` and ``root_psi`` (Psi(root, .), NaN for unexpanded actions); with
+    ``num_workers > 1`` these are summed (maxed for ``max_depth``) over the workers, ``root_psi``
+    is their visit-weighted combination, and ``workers`` and ``cpu_s`` (the workers' CPU time) join.
     """
 
     def __init__(self, task: Task, world_model: WorldModel, config: VOPPConfig = VOPPConfig()):

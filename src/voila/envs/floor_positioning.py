@@ -218,7 +218,8 @@ class FloorPositioningTask(Task):
         x, y = columns(states)
         lower = y <= MIDDLE_WALL_Y
         attempted_x, attempted_y = attempted_moves(x, y, actions)
-        entered_false = in_goal(attempted_x, attempted_y, lower, self.false_goals) & ~in_goal(x, y, lower, self.false_goals)
+        entered_false = in_goal(attempted_x, attempted_y, lower, self.false_goals)
+        entered_false &= ~in_goal(x, y, lower, self.false_goals)
         ongoing = self.step_reward + self.false_goal_reward * entered_false.to(states.dtype)
         return select(self.is_terminal(next_states), torch.full_like(ongoing, self.goal_reward), ongoing)
 

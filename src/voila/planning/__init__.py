@@ -28,8 +28,11 @@ def make_planner(
     ``workers`` processes; unknown names list the known ones."""
     if name not in PLANNERS:
         raise KeyError(f"unknown planner {name!r}; known planners: {', '.join(sorted(PLANNERS))}")
-    if workers != 1 and name not in PARALLEL_PLANNERS:
-        raise ValueError(f"the {name!r} planner runs in one process; workers > 1 applies to {', '.join(PARALLEL_PLANNERS)}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if workers > 1 and name not in PARALLEL_PLANNERS:
+        parallel = ", ".join(PARALLEL_PLANNERS)
+        raise ValueError(f"the {name!r} planner runs in one process; workers > 1 applies to {parallel}")
     return PLANNERS[name](task, world_model, seed, lam, workers)
 
 

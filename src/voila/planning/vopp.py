@@ -116,7 +116,7 @@ class VOPPConfig:
     leaf_estimate: str = "min"  # H(b) from the arrivals' leaf values: "min" or "mean"
     max_simulations: int | None = None  # stop after this many simulations (None: time budget only)
     device: str | None = None  # torch device of the search; None: the belief's device
-    num_workers: int = 1  # CPU root parallelisation: processes growing a tree each, one thread each (planning/parallel.py)
+    num_workers: int = 1  # CPU root parallelisation: processes growing one tree each, one thread each (parallel.py)
     dtype: torch.dtype = torch.float32  # float dtype of states, preferences and values (running sums are float64)
     seed: int = 0  # seed of the planner's random generator
 
@@ -175,7 +175,7 @@ class VOPP(Planner):
         self.tree: BeliefTree | None = None
         self._generator: torch.Generator | None = None
         self._backup_s_per_level = 0.0  # running estimate, to stop the descent in time
-        self._workers: parallel.WorkerPool | None = None  # num_workers > 1: started here, not in the first plan's budget
+        self._workers: parallel.WorkerPool | None = None  # num_workers > 1: started here, outside any plan's budget
         self._worker_key: int | None = None  # this planner's id in its worker pool
         if config.num_workers > 1:
             self._workers = parallel.worker_pool(task, world_model, config.num_workers)
@@ -337,7 +337,8 @@ class VOPP(Planner):
         weights = _exp_shifted(columns, columns.amax(dim=0, keepdim=True))
         cumulative = torch.cumsum(weights, dim=0)
         u = torch.rand(1, logits.shape[0], generator=self._generator, device=logits.device, dtype=logits.dtype)
-        below = torch.lt(cumulative, u * cumulative[-1:], out=torch.empty_like(cumulative))  # 0/1 floats: summing bools converts them first
+        # 0/1 floats: a sum over bools converts them to int64 first, a slow copy
+        below = torch.lt(cumulative, u * cumulative[-1:], out=torch.empty_like(cumulative))
         return below.sum(dim=0).long().clamp_(max=self.num_actions - 1)
 
     def _step_level(
@@ -381,7 +382,7 @@ class VOPP(Planner):
         group_size = group_size.index_select(0, group)
         rank = torch.arange(n, device=device) - group_start
         tree.flat("action_visits").index_add_(0, action_node, active.double())
-        tree.flat("action_return").index_add_(0, action_node, select(active, rewards.double(), torch.zeros_like(rewards, dtype=torch.float64)))
+        tree.flat("action_return").index_add_(0, action_node, select(active, rewards, torch.zeros_like(rewards)).double())
 
         # Progressive widening for every group at once.
         visits = tree.flat("action_visits").index_select(0, action_node)

@@ -67,6 +67,13 @@ class EpisodeResult:
         }
 
 
+def episode_start(task, seed: int) -> tuple[torch.Tensor, torch.Generator]:
+    """The true initial state ``[1, S]`` (float64) of the test episode with ``seed`` and the
+    simulator's generator that drew it (its later draws are the episode's noise)."""
+    generator = torch.Generator().manual_seed(seed)
+    return task.sample_initial_states(1, generator=generator).double(), generator
+
+
 def simulate_step(
     problem: Problem, t: int, state: torch.Tensor, action: int, generator: torch.Generator
 ) -> tuple[StepRecord, torch.Tensor, torch.Tensor, bool]:
@@ -116,12 +123,12 @@ def run_episode(
     ``initial_state [S]`` is given), the simulator's noise and the filter's randomness.
     """
     task = problem.task
-    sim_generator = torch.Generator().manual_seed(seed)
-    filter_generator = torch.Generator(belief.particles.device).manual_seed(seed + 1)
     if initial_state is None:
-        state = task.sample_initial_states(1, generator=sim_generator).double()
+        state, sim_generator = episode_start(task, seed)
     else:
         state = torch.as_tensor(initial_state, dtype=torch.float64).reshape(1, -1)
+        sim_generator = torch.Generator().manual_seed(seed)
+    filter_generator = torch.Generator(belief.particles.device).manual_seed(seed + 1)
     result = EpisodeResult(initial_particles=belief.particles.tolist() if record_particles else None)
     discount = 1.0
     for t in range(task.max_steps if max_steps is None else max_steps):

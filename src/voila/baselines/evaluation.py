@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from voila.agent import EpisodeResult, simulate_step
+from voila.agent import EpisodeResult, episode_start, simulate_step
 from voila.baselines.checkpoint import load_checkpoint
 from voila.baselines.rsac import LSTMState, RecurrentActor, RSACConfig, act
 from voila.problems import Problem
@@ -63,8 +63,7 @@ def run_agent_episode(problem: Problem, policy: RSACPolicy, seed: int = 0, max_s
     """One episode of ``problem``'s simulator (true model, float64) with ``policy`` acting on its
     observations; the simulator's draws match :func:`voila.agent.run_episode` for the same seed."""
     task, simulator = problem.task, problem.world_model
-    sim_generator = torch.Generator().manual_seed(seed)
-    state = task.sample_initial_states(1, generator=sim_generator).double()
+    state, sim_generator = episode_start(task, seed)
     first = torch.Generator().manual_seed(seed + 3)
     observation = simulator.sample_observations(state, torch.tensor([problem.null_action]), generator=first)
     policy.reset()

@@ -1,6 +1,6 @@
 """Subcommands of ``voila``; each module's ``register(subparsers)`` adds one."""
 
-from voila.commands import assess, baseline, bench, collect, demo, envs, evaluate, experiment, train
+from voila.commands import assess, baseline, bench, collect, demo, envs, evaluate, experiment, optimum, train
 
 COMMANDS = [demo.register, envs.register, evaluate.register, bench.register, baseline.register,
-            collect.register, train.register, assess.register, experiment.register]
+            collect.register, train.register, assess.register, experiment.register, optimum.register]

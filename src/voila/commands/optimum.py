@@ -1,0 +1,59 @@
+"""``voila optimum``: how well any policy can do on FloorPositioning (exact DP bounds, JSON + table)."""
+
+import json
+from pathlib import Path
+
+import torch
+
+from voila.agent import episode_start
+from voila.problems import make
+
+ACTION_NAMES = ["SW", "S", "SE", "W", "STAY", "E", "NW", "N", "NE"]
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "optimum", help="FloorPositioning: upper bounds on any policy's return (exact DP on a relaxed POMDP)"
+    )
+    parser.add_argument("problem", help="floor-positioning (the only problem with this analysis)")
+    parser.add_argument("--samples", type=int, default=4000, help="initial states drawn from b_0")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the b_0 draws")
+    parser.add_argument("--episodes", type=int, default=100,
+                        help="also the test states of `voila evaluate` episodes --episode-seed .. + N - 1 (0: none)")
+    parser.add_argument("--episode-seed", type=int, default=0, help="first episode seed, as `voila evaluate --seed`")
+    parser.add_argument("--json", default=None, help="write the report here")
+    parser.set_defaults(func=run)
+
+
+def run(args) -> None:
+    from voila.experiments.optimum import optimum_report
+
+    if args.problem != "floor-positioning":
+        raise ValueError(f"voila optimum analyses floor-positioning only, got {args.problem!r}")
+    if args.samples < 2 or args.episodes < 0:
+        raise ValueError(f"--samples must be >= 2 and --episodes >= 0, got {args.samples} and {args.episodes}")
+    task = make(args.problem).task
+    sets = {"b_0": task.sample_initial_states(args.samples, generator=torch.Generator().manual_seed(args.seed))}
+    if args.episodes:
+        seeds = range(args.episode_seed, args.episode_seed + args.episodes)
+        sets["test states"] = torch.cat([episode_start(task, seed)[0] for seed in seeds])
+    report = {name: optimum_report(task, states.double()) for name, states in sets.items()}
+    labels = {"b_0": f"b_0 ({args.samples} draws)"}
+    if args.episodes:
+        labels["test states"] = f"seeds {args.episode_seed}-{args.episode_seed + args.episodes - 1}"
+    print("| expected total discounted reward | " + " | ".join(labels[k] for k in report) + " |")
+    print("|---" * (len(report) + 1) + "|")
+    rows = [
+        ("fully observed (the ceiling)", "fully_observed"),
+        ("relaxed, observed from t = 0", "observed_from_start"),
+        ("relaxed, first action blind: bound on any policy", "first_action_blind"),
+    ]
+    for label, key in rows:
+        print(f"| {label} | " + " | ".join(f"{r[key]['mean']:.2f} +- {r[key]['se']:.3f}" for r in report.values()) + " |")
+    for name, r in report.items():
+        values = ", ".join(f"{ACTION_NAMES[a]} {v:.2f}" for a, v in enumerate(r["per_first_action"]))
+        print(f"{labels[name]}, relaxed value of each blind first action: {values}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"problem": args.problem, "samples": args.samples, "seed": args.seed,
+                                               "episode_seed": args.episode_seed, **report}, indent=2))

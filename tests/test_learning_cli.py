@@ -49,6 +49,7 @@ def test_assess_and_bench_write_json(trained):
         assert set(r["diffusion_by_ode_steps"]) == {"1", "3"}
         assert {"simulator_floor", "distilled_float32", "distilled_bfloat16", "ode_steps_needed"} <= set(r)
     assert 0 <= rep["likelihood"]["top1_observation_learned"] <= 1
+    assert rep["blocked_moves"]["rows"] > 0 and 0 <= rep["blocked_moves"]["leak"] <= 1
     assert rep["likelihood"]["top1_observation_exact"] > 0.8
     bench = trained / "bench.json"
     assert main(["bench", "samplers", str(trained / "m"), "--batch-sizes", "256,1024", "--ode-steps", "3",

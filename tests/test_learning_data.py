@@ -118,3 +118,21 @@ def test_interrupted_write_leaves_old_file(small, tmp_path, monkeypatch):
     t, meta = read_tensors(path)
     assert torch.equal(t["a"], torch.ones(3)) and meta == {"v": 1}
     assert os.listdir(tmp_path) == ["x.safetensors"]
+
+
+def test_blocked_moves_measures_models_that_walk_through_walls():
+    """On the simulator's own data: the simulator lets no blocked move through, a model without
+    walls (every move taken) lets them all through."""
+    from voila.envs.floor_positioning import FloorPositioningWorld, attempted_moves, columns
+    from voila.learning.assess import blocked_moves
+
+    class NoWalls(FloorPositioningWorld):
+        def sample_next_states(self, states, actions, generator=None):
+            return torch.stack(attempted_moves(*columns(states), actions), dim=1)
+
+    problem = voila.make("floor-positioning")
+    data = collect(problem.world_model, problem.task, 3000, seed=4, num_envs=30)
+    exact = blocked_moves(problem.world_model, data, samples=2, seed=0)
+    assert exact["rows"] > 50 and exact["leak"] == 0.0
+    assert "4" not in exact["leak_by_action"]  # STAY never moves: not a blocked move
+    assert blocked_moves(NoWalls(), data, samples=2, seed=0)["leak"] == 1.0

@@ -8,6 +8,12 @@ model, and averaged over conditions; the simulator against an independent simula
 gives the floor (0 for deterministic transitions). Units: those of the state / observation
 (images: pixels in [0, 1], flattened).
 
+Blocked moves: the held-out rows where the world did not move although the action moves the
+state elsewhere in the data (an action whose median displacement is > 0), i.e. moves that a
+wall or a border blocked; the share of the distilled f_T's samples there that move by more than
+half that action's median displacement. A model that lets blocked moves through can walk a
+robot's belief through a wall the robot stays stuck behind.
+
 Likelihood: top-1 accuracy of l at ranking the true observation first among B candidates
 (the observations of B - 1 other held-out rows), and the true state first among B candidate
 states (what a particle filter needs), beside the exact model's; the same with hard, local
@@ -102,6 +108,30 @@ def sampler_distances(model: LearnedWorldModel, true: WorldModel, held: Dataset,
     return result
 
 
+def blocked_moves(model: WorldModel, held: Dataset, samples: int, seed: int) -> dict:
+    """The share of ``model``'s transition samples that move where the world was blocked (see the
+    module docstring): ``{"rows", "samples_per_row", "leak", "leak_by_action"}``; ``leak`` is NaN
+    without blocked rows."""
+    g = torch.Generator().manual_seed(seed)
+    s, a = held.states.double(), held.actions
+    displacement = (held.next_states.double() - s).norm(dim=1)
+    num_actions = model.num_actions
+    typical = torch.stack([displacement[a == k].median() if bool((a == k).any()) else displacement.new_zeros(())
+                           for k in range(num_actions)])
+    blocked = (displacement == 0) & (typical.index_select(0, a) > 0)
+    rows = torch.nonzero(blocked).squeeze(1)
+    result = {"rows": int(rows.numel()), "samples_per_row": samples, "leak": math.nan, "leak_by_action": {}}
+    if rows.numel() == 0:
+        return result
+    c, ar = _repeat(s[rows], samples), _repeat(a[rows], samples)
+    with unchecked():
+        moved = (model.sample_next_states(c.to(torch.float32), ar, generator=g).double() - c).norm(dim=1)
+    leaks = (moved > 0.5 * typical.index_select(0, ar)).double()
+    result["leak"] = float(leaks.mean())
+    result["leak_by_action"] = {str(k): float(leaks[ar == k].mean()) for k in range(num_actions) if bool((ar == k).any())}
+    return result
+
+
 def likelihood_quality(model: LearnedWorldModel, true: WorldModel, held: Dataset, candidates: int, groups: int,
                        local_radius: float, seed: int) -> dict:
     """Top-1 of l vs the exact likelihood (random and local candidates) and correlation with it."""
@@ -177,6 +207,7 @@ def assess(model: LearnedWorldModel, true: WorldModel, held: Dataset, conditions
         "transition": sampler_distances(model, true, held, "transition", conditions, samples, steps, dtypes, seed),
         "observation": sampler_distances(model, true, held, "observation", conditions, samples, steps, dtypes, seed + 7),
         "likelihood": likelihood_quality(model, true, held, candidates, groups, local_radius, seed),
+        "blocked_moves": blocked_moves(model, held, samples, seed + 11),
     }
     if bf16_model is not None:
         report["likelihood_bfloat16"] = likelihood_quality(bf16_model, true, held, candidates, groups, local_radius, seed)

@@ -9,7 +9,12 @@ sampler's distance within 4% of 25 steps; the observation sampler's is 14% above
 value, yet f_Z distilled from it comes below it) and 300 likelihood steps (B = 256 means
 65,536 pairs a step); about 20 minutes on 2 CPU threads. ``FAST``: small networks and short schedules for a 2-core CPU (under 600 s in all on
 FloorPositioning), sized for planning: the planner calls f_T, f_Z and l on 10^4-10^5 rows
-many times a second, so small generators also plan faster.
+many times a second, so small generators also plan faster. The transition models get 16,000
+steps each, 4x the others': the moves a short wall blocks are 1% of FloorPositioning's 50K rows
+(480), and at 4,000 steps f_T let 53% of them through (23% at 16,000). A robot whose model walks
+it through a wall that the world does not let it pass stays stuck there: with 4,000 steps, two
+of six test runs started beside a short wall reached the goal, with 16,000 six (README,
+"Learned models").
 """
 
 from __future__ import annotations
@@ -107,8 +112,8 @@ PAPER = TrainConfig(
 
 FAST = TrainConfig(
     profile="fast",
-    transition_diffusion=ComponentConfig(width=256, num_layers=4, steps=4000, batch_size=512, lr=1e-3),
-    transition_distilled=ComponentConfig(width=256, num_layers=4, steps=4000, batch_size=512, lr=1e-3),
+    transition_diffusion=ComponentConfig(width=256, num_layers=4, steps=16000, batch_size=512, lr=1e-3),
+    transition_distilled=ComponentConfig(width=256, num_layers=4, steps=16000, batch_size=512, lr=1e-3),
     observation_diffusion=ComponentConfig(width=256, num_layers=4, steps=4000, batch_size=512, lr=1e-3),
     observation_distilled=ComponentConfig(width=256, num_layers=4, steps=4000, batch_size=512, lr=1e-3),
     likelihood=ComponentConfig(width=128, num_layers=3, steps=500, batch_size=128, lr=1e-3, warmup_steps=50),

@@ -1,0 +1,81 @@
+"""FloorPositioning's short walls with a learned world model: does f_T let blocked moves through,
+and does a robot that starts beside a wall get past it?
+
+1. Leaks: every move of a grid of states in the short walls' bands (x in [0.30, 1.30] by 1 cm, y
+   1 cm apart in each band) that one of the short walls blocks; the share of f_T samples that move
+   by more than 2 cm.
+2. Runs (``--runs-per-start N``): VOPP on the learned model from six states beside a short wall,
+   the goal on the other side, the belief concentrated on the true state, at most 45 steps at
+   1 s a step; how many reach the goal.
+
+Usage: python benchmarks/short_wall_check.py MODEL_DIR [--runs-per-start 1] [--json PATH]
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+import voila
+from voila.agent import run_episode
+from voila.belief import ParticleBelief
+from voila.envs.floor_positioning import SHORT_WALLS, attempted_moves, columns
+from voila.learning import load_world_model
+from voila.planning import VOPP, VOPPConfig
+
+STARTS = [(1.24, 0.58), (1.23, 0.93), (1.26, 0.55), (0.38, 0.05), (0.36, 0.45), (0.37, 0.07)]
+
+
+def wall_blocked_moves(world) -> tuple[torch.Tensor, torch.Tensor]:
+    """States ``[M, 2]`` and actions ``[M]`` whose move a short wall blocks (nothing else does)."""
+    xs = torch.arange(0.30, 1.305, 0.01)
+    ys = torch.cat([torch.arange(lo + 0.005, hi, 0.01) for _, lo, hi in SHORT_WALLS])
+    grid = torch.cartesian_prod(xs, ys)
+    states = grid.repeat_interleave(9, 0)
+    actions = torch.arange(9).repeat(grid.shape[0])
+    moved = world.sample_next_states(states, actions)
+    x, y = columns(states)
+    nx, ny = attempted_moves(x, y, actions)
+    crosses = torch.zeros_like(actions, dtype=torch.bool)
+    for wx in {w[0] for w in SHORT_WALLS}:
+        crosses |= (x - wx) * (nx - wx) < 0
+    same_floor = (ny < 0.5) == (y < 0.5)
+    inside = (nx > 0) & (nx < 2) & (ny > 0) & (ny < 1)
+    blocked = (moved == states).all(dim=1) & (actions != 4) & crosses & same_floor & inside
+    return states[blocked], actions[blocked]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("model")
+    ap.add_argument("--samples", type=int, default=8, help="f_T samples per blocked move")
+    ap.add_argument("--runs-per-start", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    problem = voila.make("floor-positioning")
+    model = load_world_model(args.model)
+    states, actions = wall_blocked_moves(problem.world_model)
+    rep_s, rep_a = states.repeat_interleave(args.samples, 0), actions.repeat_interleave(args.samples)
+    samples = model.sample_next_states(rep_s, rep_a, generator=torch.Generator().manual_seed(0))
+    leak = float(((samples - rep_s).norm(dim=1) > 0.02).float().mean())
+    report = {"model": args.model, "wall_blocked_moves": int(states.shape[0]), "samples_per_move": args.samples,
+              "leak": leak, "runs": []}
+    for seed in range(args.runs_per_start):
+        for x0, y0 in STARTS:
+            g = torch.Generator().manual_seed(seed)
+            belief = ParticleBelief(torch.tensor([[x0, y0]]) + 0.003 * torch.randn(5000, 2, generator=g))
+            planner = VOPP(problem.task, model, VOPPConfig(seed=seed))
+            result = run_episode(problem, planner, model, belief, planning_time_s=1.0, seed=seed,
+                                 initial_state=torch.tensor([x0, y0]), max_steps=45)
+            report["runs"].append({"start": [x0, y0], "seed": seed, "success": result.success, "steps": result.num_steps})
+            print(report["runs"][-1], flush=True)
+    report["reached_goal"] = sum(r["success"] for r in report["runs"])
+    print(json.dumps({k: v for k, v in report.items() if k != "runs"}, indent=2))
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

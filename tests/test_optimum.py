@@ -114,6 +114,8 @@ def test_report_takes_one_blind_action_for_all_states():
         optimum_values(task, torch.zeros(3, 4))
     with pytest.raises(ValueError, match="NaN"):
         optimum_values(task, torch.tensor([[1.0, float("nan")]]))
+    with pytest.raises(ValueError, match="in the arena"):
+        optimum_values(task, torch.tensor([[2.5, 0.3]]))
 
 
 def test_optimum_command(tmp_path, capsys):

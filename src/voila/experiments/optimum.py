@@ -107,6 +107,10 @@ def optimum_values(task: FloorPositioningTask, initial_states: torch.Tensor) -> 
     if not torch.isfinite(initial_states).all():
         raise ValueError("initial_states contain NaN or inf")
     states = initial_states.double()
+    outside = (states[:, 0] < 0) | (states[:, 0] > ARENA_WIDTH) | (states[:, 1] < 0) | (states[:, 1] > 2 * MIDDLE_WALL_Y)
+    if bool(outside.any()):
+        raise ValueError(f"initial_states must lie in the arena [0, {ARENA_WIDTH}] x [0, {2 * MIDDLE_WALL_Y}]; "
+                         f"{int(outside.sum())} do not, e.g. {states[outside][0].tolist()}")
     anchors = torch.stack([states[:, 0], states[:, 1] - MIDDLE_WALL_Y * (states[:, 1] > MIDDLE_WALL_Y)], 1)
     gamma = task.discount
     lower, upper = (_floor_tables(task, anchors, floor_y) for floor_y in FLOOR_OFFSETS)

@@ -11,7 +11,7 @@ value, yet f_Z distilled from it comes below it) and 300 likelihood steps (B = 2
 FloorPositioning), sized for planning: the planner calls f_T, f_Z and l on 10^4-10^5 rows
 many times a second, so small generators also plan faster. The transition models get 16,000
 steps each, 4x the others': the moves a short wall blocks are 1% of FloorPositioning's 50K rows
-(480), and at 4,000 steps f_T let 53% of them through (23% at 16,000). A robot whose model walks
+(480), and at 4,000 steps f_T let 52% of them through (23% at 16,000). A robot whose model walks
 it through a wall that the world does not let it pass stays stuck there: with 4,000 steps, two
 of six test runs started beside a short wall reached the goal (twice), with 16,000 six and
 then four; over 100 test runs from b_0, 4 got stuck before and none after (README, "End to end").

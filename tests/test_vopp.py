@@ -165,9 +165,12 @@ def test_backup_matches_brute_force_value(start, leaf):
     belief = ParticleBelief(torch.full((8, 1), start))
     action, info = planner.plan(belief, time_budget_s=60.0)
     assert info["max_depth"] == depth
-    assert planner.root_value() == pytest.approx(exact, abs=0.05)
+    # The minimum over the arrivals lies above the minimum over the support (some arrivals are
+    # copies: a branch's resampling keeps its reference state with probability ~1/K here).
+    tolerance = 0.07 if leaf == "min" else 0.05
+    assert planner.root_value() == pytest.approx(exact, abs=tolerance)
     # The root's best preference also tracks the value: Psi(root, a*) -> V(root).
-    assert max(p for p in info["root_psi"] if not math.isnan(p)) == pytest.approx(exact, abs=0.05)
+    assert max(p for p in info["root_psi"] if not math.isnan(p)) == pytest.approx(exact, abs=tolerance)
     assert action == 2  # moving right is the only way to the goal
 
 
@@ -179,6 +182,83 @@ def test_brute_force_reference_is_sane():
     # The minimum leaf: from x = 1, one step right leaves {2: 0.7, 1: 0.3}, worst leaf 2 * 1.
     assert chain_value({1: 1.0}, 1, task, "min") == pytest.approx(-1 + 0.9 * 2.0)
     assert chain_value({1: 1.0}, 1, task, "mean") == pytest.approx(-1 + 0.9 * (0.7 * 4.0 + 0.3 * 2.0))
+
+
+# --- partly expanded nodes: every action enters the update from the same reference -------------
+class EndlessChainTask(Task):
+    """ChainWorld's cells with no end: gamma 1, the reward is the cell reached, the heuristic
+    2 x + ``offset``. Every simulation runs to the leaves, so a constant offset of the heuristic
+    shifts every value of the tree by the same constant and must change no decision."""
+
+    discount = 1.0
+    max_steps = 20
+    num_actions = 3
+
+    def __init__(self, offset: float = 0.0):
+        self.offset = offset
+
+    def sample_initial_states(self, n, generator=None, device=None):
+        return torch.ones(n, 1)
+
+    def reward(self, states, actions, next_states):
+        return next_states[:, 0]
+
+    def is_terminal(self, next_states):
+        return torch.zeros(next_states.shape[0], dtype=torch.bool)
+
+    def heuristic_value(self, states):
+        return 2.0 * states[:, 0] + self.offset
+
+
+def small_batch_plan(task, seed, sims=32, iterations=150, depth=3):
+    """A plan of ``iterations`` small batches (most nodes partly expanded at their first backups)."""
+    config = voila.VOPPConfig(num_parallel_sims=sims, max_depth=depth, depth_beta=depth, max_simulations=sims * iterations,
+                              seed=seed, leaf_estimate="mean", dtype=torch.float64)
+    planner = voila.VOPP(task, ChainWorld(), config)
+    action, info = planner.plan(ParticleBelief(torch.ones(8, 1, dtype=torch.float64)), 60.0)
+    return planner, action, info
+
+
+@pytest.mark.parametrize("offset", [50.0, 200.0])
+def test_a_constant_heuristic_offset_changes_no_decision(offset):
+    for seed in range(3):
+        base_planner, base_action, _ = small_batch_plan(EndlessChainTask(0.0), seed)
+        planner, action, _ = small_batch_plan(EndlessChainTask(offset), seed)
+        assert action == base_action == 2  # moving right is best
+        # The same tree, every value shifted by the offset.
+        tree, base_tree = planner.tree, base_planner.tree
+        assert tree["action_visits"][1].tolist() == base_tree["action_visits"][1].tolist()
+        assert planner.root_value() - base_planner.root_value() == pytest.approx(offset, abs=1e-6)
+        q = tree["action_return"][1] / tree["action_visits"][1]
+        base_q = base_tree["action_return"][1] / base_tree["action_visits"][1]
+        assert (q - offset).tolist() == pytest.approx(base_q.tolist(), abs=1e-6)
+        expanded = planner.tree["action_visits"][1 : planner.tree.num_nodes] > 0
+        assert bool((~expanded).any())  # some nodes were partly expanded
+
+
+def endless_chain_value(belief: dict[int, float], depth: int, offset: float) -> float:
+    """max over actions of EndlessChainTask's exact expected return over ``depth`` levels, the
+    heuristic's mean at the leaves."""
+    if depth == 0:
+        return sum(p * (2.0 * x + offset) for x, p in belief.items())
+    best = -math.inf
+    for action in range(3):
+        reached = {}
+        for x, p in belief.items():
+            moved = min(max(x + action - 1, 0), CHAIN_LENGTH)
+            for nx, q in ((moved, SUCCESS), (x, 1 - SUCCESS)) if moved != x else ((x, 1.0),):
+                reached[nx] = reached.get(nx, 0.0) + p * q
+        reward = sum(p * x for x, p in reached.items())
+        best = max(best, reward + endless_chain_value(reached, depth - 1, offset))
+    return best
+
+
+@pytest.mark.parametrize("offset", [0.0, 100.0])
+def test_partly_expanded_nodes_back_up_the_brute_force_value(offset):
+    exact = endless_chain_value({1: 1.0}, 3, offset)
+    planner, action, info = small_batch_plan(EndlessChainTask(offset), seed=1, sims=1024, iterations=50)
+    assert planner.root_value() == pytest.approx(exact, abs=0.1)
+    assert action == 2
 
 
 # --- Look or guess: the goal's side is hidden, looking reveals it ------------------------------

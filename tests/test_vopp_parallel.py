@@ -23,9 +23,9 @@ def _stop_workers():
 
 def test_combine_roots_is_the_visit_weighted_mean_of_expanded_actions():
     nan = math.nan
-    psi = torch.tensor([[1.0, nan, 3.0, nan], [2.0, 5.0, nan, nan]])
+    q = torch.tensor([[1.0, nan, 3.0, nan], [2.0, 5.0, nan, nan]])
     visits = torch.tensor([[1.0, 0.0, 3.0, 0.0], [3.0, 2.0, 0.0, 0.0]])
-    combined = parallel.combine_roots(psi, visits)
+    combined = parallel.combine_roots(q, visits)
     assert combined[:3].tolist() == pytest.approx([(1 * 1 + 2 * 3) / 4, 5.0, 3.0])
     assert math.isnan(combined[3])
 
@@ -40,20 +40,21 @@ def test_workers_agree_with_the_single_process_trees_they_combine():
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as in the workers: the same reductions, the same rounding
     try:
-        psi, visits, steps = [], [], 0
+        q, visits, steps = [], [], 0
         for i in range(2):
             single = voila.VOPP(
                 problem.task, problem.world_model, replace(config, num_workers=1, seed=parallel.worker_seed(3, i))
             )
             _, single_info = single.plan(belief, 60.0)
-            psi.append(single_info["root_psi"])
+            q.append(single_info["root_q"])
             visits.append(single.tree["action_visits"][1].tolist())
             steps += single_info["sim_steps"]
     finally:
         torch.set_num_threads(threads)
-    assert psi[0] != psi[1]  # the workers' seeds differ
-    expected = parallel.combine_roots(torch.tensor(psi, dtype=torch.float64), torch.tensor(visits, dtype=torch.float64))
-    assert info["root_psi"] == pytest.approx(expected.tolist(), rel=1e-9, nan_ok=True)
+    assert q[0] != q[1]  # the workers' seeds differ
+    expected = parallel.combine_roots(torch.tensor(q, dtype=torch.float64), torch.tensor(visits, dtype=torch.float64))
+    assert info["root_q"] == pytest.approx(expected.tolist(), rel=1e-9, nan_ok=True)
+    assert info["root_visits"] == pytest.approx(torch.tensor(visits).sum(dim=0).tolist())
     assert action == int(torch.nan_to_num(expected, nan=-math.inf).argmax())
     assert info["sim_steps"] == steps
 
@@ -64,7 +65,7 @@ def test_tiger_root_action_is_optimal_with_two_workers(p_left, optimal):
         num_parallel_sims=4096, max_depth=12, depth_beta=4, alpha_o=0.5, max_simulations=4096 * 30, seed=1, num_workers=2
     )
     action, info = voila.VOPP(TigerTask(), TigerWorld(), config).plan(tiger_belief(p_left), 60.0)
-    assert action == optimal, info["root_psi"]
+    assert action == optimal, info["root_q"]
 
 
 class FailingWorld(TigerWorld):

@@ -3,13 +3,14 @@
 On a CPU the planner's batched tensor operations leave a second core mostly idle: many of them
 (sorts, scatters, cumulative sums, the reads that size the next level) run on one thread, and
 Python threads would share one interpreter lock. So each of ``num_workers`` processes grows its
-own tree from the same belief, with its own seed, for the same budget, on one thread; the root
-preferences are then combined, each action's Psi weighted by its visits:
+own tree from the same belief, with its own seed, for the same budget, on one thread; the root's
+action values are then combined, each tree's Q weighted by its visits,
 
-    Psi(root, a) = sum_w N_w(a) Psi_w(root, a) / sum_w N_w(a),
+    Q(root, a) = sum_w C_w(a) / sum_w N_w(a)   (C_w(a) = N_w(a) Q_w(a), the tree's return sum),
 
-and the planner acts argmax_a over the actions some worker expanded (with one worker this is the
-single tree's rule). This is root parallelisation as known from parallel MCTS: the trees are
+and the planner acts argmax_a over the actions some worker expanded. Q and N are on the same
+scale in every tree; the preferences Psi are not (each backup adds Q - V, and the trees run
+different numbers of backups), so they are not what is combined. This is root parallelisation as known from parallel MCTS: the trees are
 independent, so the wall-clock throughput adds up across cores without any locking.
 
 The workers are started once per (task, world model, number of workers) as fresh interpreters
@@ -39,7 +40,6 @@ from multiprocessing.connection import Connection
 import torch
 
 from voila.belief import ParticleBelief
-from voila.planning.tree import ROOT
 
 _WORKER_SEED_STRIDE = 1_000_003  # worker i plans with seed + i * stride (CPU generators keep 32 bits of a seed)
 _POLL_S = 0.5  # how often a waiting parent checks that its workers are alive
@@ -50,13 +50,13 @@ def worker_seed(seed: int, worker: int) -> int:
     return seed + worker * _WORKER_SEED_STRIDE
 
 
-def combine_roots(psi: torch.Tensor, visits: torch.Tensor) -> torch.Tensor:
-    """The visit-weighted mean of the workers' root preferences: ``psi [W, A]`` (NaN where a
+def combine_roots(q: torch.Tensor, visits: torch.Tensor) -> torch.Tensor:
+    """The visit-weighted mean of the workers' root action values: ``q [W, A]`` (NaN where a
     worker did not expand the action), ``visits [W, A]`` N_w(root, a) ``-> [A]`` float64, NaN
     where no worker expanded the action."""
-    weights = torch.where(torch.isnan(psi), 0.0, visits.double())
+    weights = torch.where(torch.isnan(q), 0.0, visits.double())
     total = weights.sum(dim=0)
-    weighted = (torch.nan_to_num(psi.double(), nan=0.0) * weights).sum(dim=0)
+    weighted = (torch.nan_to_num(q.double(), nan=0.0) * weights).sum(dim=0)
     return torch.where(total > 0, weighted / total.clamp(min=1e-300), torch.nan)
 
 
@@ -70,8 +70,8 @@ def _recv(connection: Connection):
 
 def serve(fd: int, threads: int) -> None:
     """A worker process's loop on the socket ``fd``. The first message is ``(task, world_model)``;
-    then ``("plan", key, config, particles, log_weights, budget_s)`` -> ``("ok", info,
-    root_visits)`` or ``("error", traceback)``; ``("drop", key)``; ``("close",)``."""
+    then ``("plan", key, config, particles, log_weights, budget_s)`` -> ``("ok", info)`` (the
+    plan's ``info``, with the root's ``root_q`` and ``root_visits``) or ``("error", traceback)``; ``("drop", key)``; ``("close",)``."""
     from voila.planning.vopp import VOPP  # here, not at import: vopp imports this module
 
     torch.set_num_threads(threads)
@@ -102,7 +102,7 @@ def serve(fd: int, threads: int) -> None:
             cpu = time.process_time()
             _, info = planner.plan(belief, budget_s)
             info["cpu_s"] = time.process_time() - cpu
-            _send(connection, ("ok", info, planner.tree["action_visits"][ROOT].tolist()))
+            _send(connection, ("ok", info))
         except Exception:  # reported to the parent, which raises it
             _send(connection, ("error", traceback.format_exc()))
 
@@ -151,9 +151,9 @@ class WorkerPool:
         """Whether every worker process is still running."""
         return bool(self._processes) and all(process.poll() is None for process in self._processes)
 
-    def plan(self, key: int, configs: list, belief: ParticleBelief, budget_s: float) -> list[tuple[dict, list[float]]]:
+    def plan(self, key: int, configs: list, belief: ParticleBelief, budget_s: float) -> list[dict]:
         """Plan ``belief`` in every worker (worker i with ``configs[i]``) for ``budget_s``; returns
-        each worker's ``(info, root action visits [A])``. Raises ``RuntimeError`` if a worker fails
+        each worker's plan ``info``. Raises ``RuntimeError`` if a worker fails
         or dies."""
         particles = belief.particles.detach().to("cpu", torch.float32).numpy()
         log_weights = belief.log_weights.detach().to("cpu", torch.float32).numpy()
@@ -164,7 +164,7 @@ class WorkerPool:
         if failures:
             i, trace = failures[0]
             raise RuntimeError(f"VOPP worker {i} failed while planning:\n{trace}")
-        return [(reply[1], reply[2]) for reply in replies]
+        return [reply[1] for reply in replies]
 
     def _receive(self, i: int):
         connection, process = self._connections[i], self._processes[i]

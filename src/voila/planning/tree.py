@@ -12,13 +12,18 @@ Belief nodes:
 - ``visits [Nb]`` float64: N(b), the simulations that arrived at the node (integer-valued).
 - ``leaf_total [Nb]`` float64: the leaf values of the states that arrived, combined as the leaf
   estimate H(b) needs: their minimum (``leaf_estimate="min"``: H(b) = leaf_total, +inf before
-  the first arrival) or their sum (``"mean"``: H(b) = leaf_total / visits).
+  the first arrival) or their sum (``"mean"``: H(b) = leaf_total / visits; ``"mean_minus_sd"``:
+  H(b) = mean - sd, sd the sample standard deviation (n - 1 in the denominator, 0 for one arrival)).
+- ``leaf_square [Nb]`` float64: the sum of the squared leaf values (``"mean_minus_sd"`` only).
 - ``weighted_value [Nb]`` float64: N(b) V(b) as last added into the parent's ``action_return``.
 - ``parent [Nb]`` int64: flat id of the action node the node hangs under (the sink's for the root).
 - ``obs [Nb, *obs_shape]``: the branch's observation; ``state [Nb, S]``: the successor state that
   produced it (the branch's reference particle).
 - ``scratch [Nb]`` int64: work space of the backup (which position stands for a node).
 - ``psi [Nb, A]``: preferences Psi(b, a); entries of unexpanded actions hold the prior.
+- ``psi_set [Nb, A]`` (0/1 in the search dtype): 1 where ``psi`` holds a value of the PORPP update
+  (the action was expanded at the node's last backup), 0 where the action has never been updated;
+  such an action enters its first update from the reference preference, whatever its order.
 - ``action_rank [Nb, A]`` int16: a random permutation of the actions per node, the order in which
   action progressive widening opens them (a uniform draw from a pool of ``ORDER_POOL`` uniformly
   random permutations made with the tree: sorting fresh keys for every new node took a sixth of
@@ -47,7 +52,7 @@ from voila.ops import select
 
 SINK = 0  # row of the sink belief node (its action nodes are flat ids 0 .. A - 1)
 ROOT = 1  # row of the root belief node
-LEAF_ESTIMATES = ("min", "mean")  # how a node combines its arrivals' leaf values into H(b)
+LEAF_ESTIMATES = ("min", "mean", "mean_minus_sd")  # how a node combines its arrivals' leaf values into H(b)
 ORDER_POOL = 1 << 16  # random action orders drawn once per tree (fewer for very many actions), one per new node
 
 
@@ -75,12 +80,14 @@ class BeliefTree:
         specs = {
             "visits": ((), f64),
             "leaf_total": ((), f64),
+            "leaf_square": ((), f64),
             "weighted_value": ((), f64),
             "parent": ((), i64),
             "obs": (tuple(obs_shape), obs_dtype),
             "state": ((state_dim,), dtype),
             "scratch": ((), i64),
             "psi": (a, dtype),
+            "psi_set": (a, dtype),
             "action_rank": (a, torch.int16),
             "action_visits": (a, f64),
             "action_return": (a, f64),
@@ -140,7 +147,7 @@ class BeliefTree:
         self.reserve(n)
         rows = slice(self.num_nodes, self.num_nodes + n)
         t = self.tables
-        for name in ("visits", "weighted_value", "psi", "action_visits", "action_return"):
+        for name in ("visits", "leaf_square", "weighted_value", "psi", "psi_set", "action_visits", "action_return"):
             t[name][rows] = 0.0
         t["leaf_total"][rows] = torch.inf if self.leaf_mode == "min" else 0.0
         for name in ("num_children", "child_start", "child_capacity"):
@@ -187,17 +194,29 @@ class BeliefTree:
 
     def add_arrivals(self, nodes: torch.Tensor, leaf_values: torch.Tensor, arrived: torch.Tensor) -> None:
         """Count the states arriving at ``nodes [B]`` where ``arrived [B]`` (bool) and fold their
-        ``leaf_values [B]`` (float64) into ``leaf_total``."""
+        ``leaf_values [B]`` (float64) into ``leaf_total`` (and ``leaf_square``)."""
         self.tables["visits"].index_add_(0, nodes, arrived.double())
         if self.leaf_mode == "min":
             self.tables["leaf_total"].scatter_reduce_(0, nodes, torch.where(arrived, leaf_values, torch.inf), "amin")
-        else:
-            self.tables["leaf_total"].index_add_(0, nodes, select(arrived, leaf_values, torch.zeros_like(leaf_values)))
+            return
+        values = select(arrived, leaf_values, torch.zeros_like(leaf_values))
+        self.tables["leaf_total"].index_add_(0, nodes, values)
+        if self.leaf_mode == "mean_minus_sd":
+            self.tables["leaf_square"].index_add_(0, nodes, values * values)
 
     def leaf_estimate(self, nodes: torch.Tensor) -> torch.Tensor:
-        """H(b) of ``nodes [B]``: the minimum or the mean of the arrivals' leaf values (0 before the
-        first arrival): ``-> [B]`` float64."""
+        """H(b) of ``nodes [B]`` (0 before the first arrival): ``-> [B]`` float64. The minimum of
+        the arrivals' leaf values falls as arrivals accumulate (in expectation, without bound);
+        the mean and the mean minus one sample standard deviation do not depend on the number
+        of arrivals in expectation (the latter from two arrivals on, up to the small bias of the
+        sample standard deviation)."""
         total = self.tables["leaf_total"].index_select(0, nodes)
         if self.leaf_mode == "min":
             return torch.nan_to_num(total, posinf=0.0)  # (a where on total == inf is 20x slower on CPU)
-        return total / self.tables["visits"].index_select(0, nodes).clamp(min=1)
+        count = self.tables["visits"].index_select(0, nodes)
+        mean = total / count.clamp(min=1)
+        if self.leaf_mode == "mean":
+            return mean
+        square = self.tables["leaf_square"].index_select(0, nodes)
+        variance = (square - count * mean * mean).clamp_(min=0) / (count - 1).clamp(min=1)
+        return mean - variance.sqrt()

@@ -4,26 +4,28 @@ The method (the paper's sections "Online POMDP Planning" and "Online belief-spac
 built on Partially Observable Reference Policy Programming (PORPP). Symbols:
 
 - Psi(b, a): preferences over belief-action pairs; eta > 0 the temperature.
-- V(b) = (1/eta) log sum_a exp(eta Psi(b, a)), a log-sum-exp over all |A| actions. Actions not
-  yet expanded at b count with the prior preference H(b) + (1/eta) log pi_0(a) = H(b) - log|A| / eta
-  (pi_0 uniform, H(b) the node's leaf estimate), so a node with no expanded action is worth
+- V(b) = (1/eta) log sum_a exp(eta Psi(b, a)), a log-sum-exp over all |A| actions.
+- The reference preference of b is Psi_0(b) = H(b) + (1/eta) log pi_0(a | b) = H(b) - log|A| / eta
+  (pi_0 uniform, H(b) the node's current leaf estimate). Every action enters its first PORPP
+  update from Psi_0(b), whatever the order in which the actions of b were first tried, and an
+  action not yet expanded counts in V(b) at Psi_0(b), so a node with no expanded action is worth
   exactly H(b).
 - In the tree, actions are sampled from the reference policy softmax(eta Psi(b, .)); at the
   root the planner acts argmax_a Psi(root, a) over the expanded actions.
-- Backup (PORPP): Psi(b, a) <- Psi(b, a) - V(b) + Q(b, a), with
+- Backup (PORPP): Psi(b, a) <- Psi(b, a) - V(b) + Q(b, a) for the expanded actions, with
   Q(b, a) = C(a) / N(a) + gamma sum_o (N(o) / N(a)) V(o): C(a) the sum of immediate rewards,
   N(a) the visits (terminated simulations included, contributing zero continuation), N(o) the
   arrivals at observation child o. Then V(b) is recomputed.
 - Progressive widening (PW) with k_o, alpha_o > 0: an action node gets a new observation branch,
   made from a newly sampled observation, while |C(a)| < k_o N(a)^alpha_o; otherwise the
   simulation joins an existing branch, chosen uniformly. A joining simulation's successor state
-  is replaced by a draw among K candidates (the branch's reference state, i.e. the state that
-  produced its observation, the simulation's own successor, and K - 2 successors of the same
-  action node's group), weighted by exp(l(s', a, o_branch) / lambda), l the world model's
-  ``log_likelihood``, times the share of the group a group candidate stands for (m / (K - 1)
-  in a group of m). This approximates resampling over the reference state and the whole group:
-  the reference state keeps the draw consistent with the branch where its observation is very
-  informative, and weighs little where the group offers many consistent successors.
+  is replaced by a conditional sampling-importance-resampling draw among K candidates: the
+  branch's reference state (a draw from the branch posterior b(s' | b, a, o): first the state that
+  produced o, then the latest such draw), the simulation's own successor and K - 2 successors of
+  the same action node's group (draws of the predictive), weighted by exp(l(s', a, o) / lambda),
+  l the world model's ``log_likelihood``. The draw is again a posterior draw whatever K, and the
+  reference moves to it, so arrivals at a branch follow its posterior rather than copy the state
+  that opened it (``tests/test_vopp_posterior.py``: a Kalman posterior and Tiger's belief update).
 - Action progressive widening with k_a > 0, alpha_a >= 0 (an addition to the paper's VOPP): the
   simulations at belief node b sample only among the first ceil(k_a N(b)^alpha_a) actions of the
   node's own random order (all |A| once N(b) is large). A sparsely visited node then spends its
@@ -45,7 +47,8 @@ keeps its preferences until a simulation passes it again. Planning stops at the 
 
 Root parallelisation (``num_workers > 1``, CPU only): that many worker processes, one thread
 each, grow one tree each from the belief with seeds of their own for the same budget (and
-``max_simulations`` each); the root's Psi are combined by visits and ``info`` sums the counts
+``max_simulations`` each); the root's Q are combined by visits, the planner acts argmax_a of the
+combined Q, and ``info`` sums the counts
 (see :mod:`voila.planning.parallel`). One process leaves a second core mostly idle (many passes
 are too short to split, sorts and scatters run on one thread); two workers double the rate.
 
@@ -157,9 +160,11 @@ class VOPP(Planner):
     ``(action, info)``: ``action`` a plain int (argmax_a Psi(root, a)) and ``info`` with
     ``simulations``, ``sim_steps`` (world-model transitions inside the search), ``max_depth``
     (deepest level reached), ``tree_nodes`` (belief nodes), ``action_nodes``, ``iterations``,
-    ``time_s`` and ``root_psi`` (Psi(root, .), NaN for unexpanded actions); with
-    ``num_workers > 1`` these are summed (maxed for ``max_depth``) over the workers, ``root_psi``
-    is their visit-weighted combination, and ``workers`` and ``cpu_s`` (the workers' CPU time) join.
+    ``time_s``, ``root_psi`` (Psi(root, .)) and ``root_q`` (Q(root, .)), NaN for unexpanded
+    actions, and ``root_visits`` (N(root, .)); with ``num_workers > 1`` the counts are summed
+    (maxed for ``max_depth``) over the workers, ``root_q`` is their visit-weighted combination,
+    ``root_psi`` is left out (see :mod:`voila.planning.parallel`), and ``workers`` and ``cpu_s``
+    (the workers' CPU time) join.
     """
 
     def __init__(self, task: Task, world_model: WorldModel, config: VOPPConfig = VOPPConfig()):
@@ -213,8 +218,10 @@ class VOPP(Planner):
                     break
                 if cfg.max_simulations is not None and simulations >= cfg.max_simulations:
                     break
-            expanded = tree["action_visits"][ROOT] > 0
+            root_visits = tree["action_visits"][ROOT]
+            expanded = root_visits > 0
             root_psi = torch.where(expanded, tree["psi"][ROOT], torch.nan)
+            root_q = torch.where(expanded, tree["action_return"][ROOT] / root_visits.clamp(min=1), torch.nan)
             action = int(torch.where(expanded, root_psi, -torch.inf).argmax())
             num_action_nodes = int(torch.count_nonzero(tree["action_visits"][ROOT : tree.num_nodes]))
         info = {
@@ -226,6 +233,8 @@ class VOPP(Planner):
             "iterations": iterations,
             "time_s": time.perf_counter() - start,
             "root_psi": root_psi.tolist(),
+            "root_q": root_q.tolist(),
+            "root_visits": root_visits.tolist(),
         }
         return action, info
 
@@ -237,21 +246,18 @@ class VOPP(Planner):
 
     def _plan_in_workers(self, belief: ParticleBelief, time_budget_s: float, start: float) -> tuple[int, dict]:
         """``plan`` by root parallelisation: every worker process grows its own tree from
-        ``belief`` for the budget; the root preferences are combined by visits
-        (:func:`~voila.planning.parallel.combine_roots`)."""
+        ``belief`` for the budget; the root's action values are combined by visits
+        (:func:`~voila.planning.parallel.combine_roots`) and the best one is taken."""
         if belief.particles.device.type != "cpu":
             raise ValueError(f"num_workers > 1 plans on the CPU; the belief is on {belief.particles.device}")
         cfg = self.config
         remaining = time_budget_s - (time.perf_counter() - start)
-        replies = self._workers.plan(
+        infos = self._workers.plan(
             self._worker_key, parallel.worker_configs(cfg, cfg.num_workers), belief, max(remaining, 1e-3)
         )
-        infos = [info for info, _ in replies]
-        root_psi = parallel.combine_roots(
-            torch.tensor([info["root_psi"] for info in infos], dtype=torch.float64),
-            torch.tensor([visits for _, visits in replies], dtype=torch.float64),
-        )
-        action = int(torch.where(torch.isnan(root_psi), -torch.inf, root_psi).argmax())
+        visits = torch.tensor([i["root_visits"] for i in infos], dtype=torch.float64)
+        root_q = parallel.combine_roots(torch.tensor([i["root_q"] for i in infos], dtype=torch.float64), visits)
+        action = int(torch.where(torch.isnan(root_q), -torch.inf, root_q).argmax())
         info = {
             key: sum(i[key] for i in infos)
             for key in ("simulations", "sim_steps", "tree_nodes", "action_nodes", "iterations", "cpu_s")
@@ -259,7 +265,8 @@ class VOPP(Planner):
         info.update(
             max_depth=max(i["max_depth"] for i in infos),
             time_s=time.perf_counter() - start,
-            root_psi=root_psi.tolist(),
+            root_q=root_q.tolist(),
+            root_visits=visits.sum(dim=0).tolist(),
             workers=cfg.num_workers,
         )
         return action, info
@@ -440,13 +447,18 @@ class VOPP(Planner):
         group_start: torch.Tensor,
         group_size: torch.Tensor,
     ) -> torch.Tensor:
-        """New successor states of the joining simulations ``joins [J]`` (positions in the batch).
+        """New successor states of the joining simulations ``joins [J]`` (positions in the batch),
+        by conditional sampling-importance-resampling against the branch's observation o.
 
-        Candidates per simulation: the branch's reference state, its own successor and K - 2
-        successors of its group (``successors [B, S]`` rows ``group_start .. + group_size``), drawn
-        by Gumbel-max on log-likelihood / lambda against the branch's observation, each group
-        candidate weighted by the share of the group it stands for (an importance-sampling stand-in
-        for resampling over the reference state and the whole group). ``-> [J, S]``.
+        Candidates per simulation: the branch's reference state (a draw from the branch posterior
+        b(s' | b, a, o)), its own successor and K - 2 successors of its group (``successors [B, S]``
+        rows ``group_start .. + group_size``), all three kinds draws of the predictive
+        p(s' | b, a) but the first. One is drawn in proportion to exp(l(s', a, o) / lambda)
+        (Gumbel-max). With the reference drawn from the posterior, the drawn state is again a
+        posterior draw, whatever K (the conditional SIR kernel leaves the posterior invariant).
+        Each joined branch's reference state then moves to the draw of one of its joiners, so the
+        reference travels over the posterior from one joining to the next instead of pinning every
+        arrival to the state that opened the branch. ``-> [J, S]``.
         """
         tree, cfg = self.tree, self.config
         num, k = joins.numel(), cfg.num_candidates
@@ -466,11 +478,11 @@ class VOPP(Planner):
             candidates.view(num * k, -1), actions.repeat_interleave(k), observations
         ).view(num, k)
         log_weight = torch.nan_to_num(log_lik.to(cfg.dtype), nan=-torch.inf) / cfg.lam
-        # The K - 1 group candidates each stand for group_size / (K - 1) members of the group.
-        log_weight[:, 1:] += torch.log(group_size.to(cfg.dtype) / (k - 1))[:, None]
         uniform = torch.rand(num, k, generator=generator, device=device, dtype=cfg.dtype)
         choice = torch.argmax(log_weight - torch.log(-torch.log(uniform)), dim=1)
-        return candidates[torch.arange(num, device=device), choice]
+        drawn = candidates[torch.arange(num, device=device), choice]
+        tree["state"].index_copy_(0, branch, drawn)  # duplicates: one joiner's draw per branch stays
+        return drawn
 
     # --- backup ---------------------------------------------------------------------------
     def _log_sum_exp(self, psi: torch.Tensor) -> torch.Tensor:
@@ -484,46 +496,48 @@ class VOPP(Planner):
         return (top[0] + torch.log(_exp_shifted(scaled, top).sum(dim=0))) / self.config.eta
 
     def _prior(self, nodes: torch.Tensor) -> torch.Tensor:
-        """Preference of an unexpanded action, H(b) + (1/eta) log(1/|A|): ``[B] -> [B, 1]``."""
+        """The reference preference H(b) + (1/eta) log pi_0(a | b) = H(b) - log|A| / eta (pi_0
+        uniform, H(b) the node's current leaf estimate): ``[B] -> [B, 1]``."""
         prior = self.tree.leaf_estimate(nodes) - math.log(self.num_actions) / self.config.eta
         return prior.to(self.config.dtype)[:, None]
 
-    def _effective_psi(
-        self, nodes: torch.Tensor, action_visits: torch.Tensor | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Psi(b, .) with the current prior for unexpanded actions, the prior and the 0/1 mask of
-        expanded actions: ``[B] -> [B, A], [B, 1], [B, A]`` (``action_visits [B, A]`` if at hand)."""
+    def _current_psi(self, nodes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Psi(b, .) of ``nodes [B]`` with every action not yet updated at the reference preference,
+        and that reference: ``-> [B, A], [B, 1]``."""
         tree = self.tree
-        if action_visits is None:
-            action_visits = tree["action_visits"].index_select(0, nodes)
-        expanded = action_visits.clamp(max=1).to(self.config.dtype)
         prior = self._prior(nodes)
-        psi = torch.lerp(prior.expand(-1, self.num_actions), tree["psi"].index_select(0, nodes), expanded)
-        return psi, prior, expanded
+        psi = torch.lerp(
+            prior.expand(-1, self.num_actions), tree["psi"].index_select(0, nodes), tree["psi_set"].index_select(0, nodes)
+        )
+        return psi, prior
 
     def _values(self, nodes: torch.Tensor) -> torch.Tensor:
         """V(b) of ``nodes [B] -> [B]``."""
-        return self._log_sum_exp(self._effective_psi(nodes)[0])
+        return self._log_sum_exp(self._current_psi(nodes)[0])
 
     def _backup(self, levels: list[torch.Tensor]) -> None:
         """The PORPP backup of the visited nodes, bottom-up, level by level.
 
         ``levels[d] [B_d]``: belief nodes visited at depth d (duplicates and the sink allowed; each
-        distinct node is backed up once). Per node: Psi(b, a) <- Psi(b, a) - V(b) + Q(b, a) for
-        every expanded a, unexpanded actions set to the prior, V(b) recomputed, and the parent's
-        sum_o N(o) V(o) corrected by the change of N(b) V(b).
+        distinct node is backed up once). Per node: every action enters from the reference
+        preference H(b) - log|A| / eta until its first update (so the order in which actions were
+        first tried does not matter); Psi(b, a) <- Psi(b, a) - V(b) + Q(b, a) for every expanded a,
+        unexpanded actions stay at the reference, V(b) is recomputed, and the parent's
+        sum_o N(o) V(o) is corrected by the change of N(b) V(b).
         """
         tree, gamma = self.tree, self.gamma
         for nodes in reversed(levels):
             nodes = self._distinct(nodes)
             action_visits = tree["action_visits"].index_select(0, nodes)
-            psi, prior, expanded = self._effective_psi(nodes, action_visits)
+            expanded = action_visits.clamp(max=1).to(self.config.dtype)
+            psi, prior = self._current_psi(nodes)
             # Q in the search dtype (float64 division is 4x slower); the running sums stay float64.
             q = tree["action_return"].index_select(0, nodes).to(self.config.dtype) / action_visits.to(
                 self.config.dtype
             ).clamp_(min=1)
             psi = torch.lerp(prior.expand(-1, self.num_actions), psi - self._log_sum_exp(psi)[:, None] + q, expanded)
             tree["psi"].index_copy_(0, nodes, psi)
+            tree["psi_set"].index_copy_(0, nodes, expanded)
             weighted = tree["visits"].index_select(0, nodes) * self._log_sum_exp(psi).double()
             delta = weighted - tree["weighted_value"].index_select(0, nodes)
             tree.flat("action_return").index_add_(0, tree["parent"].index_select(0, nodes), gamma * delta)

@@ -2,7 +2,7 @@
 
 from voila.experiments.evaluate import EvaluationConfig, evaluate, markdown_table
 from voila.baselines import AGENTS
-from voila.planning import PLANNERS
+from voila.planning import PLANNERS, parse_planner_options
 from voila.problems import make
 
 
@@ -23,6 +23,8 @@ def add_evaluation_options(parser, episodes: int, planning_time: float, planner:
                         help="torch CPU threads (default: torch's; 1 is best on a shared 2-core machine)")
     parser.add_argument("--workers", type=int, default=1,
                         help="planner processes, one thread each (vopp's root parallelisation; 2 on a 2-core CPU)")
+    parser.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="a field of the planner's config (VOPPConfig, GreedyConfig), e.g. leaf_estimate=min; repeatable")
 
 
 def apply_threads(args) -> None:
@@ -45,6 +47,7 @@ def config_from(args) -> EvaluationConfig:
         device=args.device,
         model_dtype=args.model_dtype,
         workers=args.workers,
+        planner_options=tuple(parse_planner_options(args.planner, args.planner_option).items()),
     )
 
 

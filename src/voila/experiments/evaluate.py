@@ -40,6 +40,7 @@ class EvaluationConfig:
     device: str = "cpu"  # where the belief and the planner run
     model_dtype: str = "float32"  # a learned model's network dtype: "float32" or "bfloat16" (AMX / tensor cores)
     workers: int = 1  # planner processes (VOPP's root parallelisation, VOPPConfig.num_workers)
+    planner_options: tuple[tuple[str, object], ...] = ()  # further fields of the planner's config, (key, value) pairs
 
 
 def resolve_world_model(problem: Problem, model: str, device: str = "cpu", dtype: str = "float32") -> WorldModel:
@@ -139,7 +140,8 @@ def evaluate(
     header = {"problem": problem.name, **asdict(config), "model_fingerprint": model_fingerprint(config.model)}
     if run_agent is None:
         probe = make_planner(
-            config.planner, problem.task, world_model, seed=config.seed, lam=config.lam, workers=config.workers
+            config.planner, problem.task, world_model, seed=config.seed, lam=config.lam, workers=config.workers,
+            options=dict(config.planner_options),
         )
         header["planner_options"] = planner_options(probe)
     done: list[dict] = []
@@ -159,7 +161,8 @@ def evaluate(
             result = run_agent(seed)
         else:
             planner = make_planner(
-                config.planner, problem.task, world_model, seed=seed, lam=config.lam, workers=config.workers
+                config.planner, problem.task, world_model, seed=seed, lam=config.lam, workers=config.workers,
+                options=dict(config.planner_options),
             )
             generator = torch.Generator(config.device).manual_seed(seed + 2)
             belief = problem.initial_belief(config.num_particles, generator=generator, device=config.device)

@@ -10,12 +10,20 @@ built on Partially Observable Reference Policy Programming (PORPP). Symbols:
   update from Psi_0(b), whatever the order in which the actions of b were first tried, and an
   action not yet expanded counts in V(b) at Psi_0(b), so a node with no expanded action is worth
   exactly H(b).
-- In the tree, actions are sampled from the reference policy softmax(eta Psi(b, .)); at the
-  root the planner acts argmax_a Psi(root, a) over the expanded actions.
+- In the tree, the tried actions are sampled from the reference policy softmax(eta Psi(b, .));
+  at the root the planner acts argmax_a Psi(root, a) over the expanded actions.
 - Backup (PORPP): Psi(b, a) <- Psi(b, a) - V(b) + Q(b, a) for the expanded actions, with
   Q(b, a) = C(a) / N(a) + gamma sum_o (N(o) / N(a)) V(o): C(a) the sum of immediate rewards,
   N(a) the visits (terminated simulations included, contributing zero continuation), N(o) the
   arrivals at observation child o. Then V(b) is recomputed.
+- The value a node passes to its parent's Q while some of its actions are untried
+  (``partial_value``): H(b) (``"leaf"``, the default: the node counts as a leaf until every
+  action has been tried) or the log-sum-exp V(b) (``"soft"``). The soft value of a sparse node
+  mixes the Q of the few actions its random order opened with the KL penalty of a soft maximum
+  (up to log|A| / eta, and it shrinks only as backups accumulate), level after level; on
+  FloorPositioning (true model, 1 s a step) it made the robot wander (README, "VOPP").
+- In the descent, an opened action the node has not yet backed up is taken first (uniformly
+  among such actions), as MCTS expands untried actions before it selects among tried ones.
 - Progressive widening (PW) with k_o, alpha_o > 0: an action node gets a new observation branch,
   made from a newly sampled observation, while |C(a)| < k_o N(a)^alpha_o; otherwise the
   simulation joins an existing branch, chosen uniformly. A joining simulation's successor state
@@ -116,7 +124,8 @@ class VOPPConfig:
     k_a: float = 1.0  # k_a: action PW lets simulations at b choose among ceil(k_a N(b)^alpha_a) actions
     alpha_a: float = 0.5  # alpha_a: action PW exponent (k_a >= |A| turns action PW off)
     leaf_value: str = "heuristic"  # "heuristic" (the task's, 0 if it has none) or "zero"
-    leaf_estimate: str = "min"  # H(b) from the arrivals' leaf values: "min" or "mean"
+    leaf_estimate: str = "min"  # H(b) from the arrivals' leaf values: "min", "mean" or "mean_minus_sd"
+    partial_value: str = "leaf"  # V(b) passed up while some action of b is untried: "leaf" (H(b)) or "soft" (the log-sum-exp)
     max_simulations: int | None = None  # stop after this many simulations (None: time budget only)
     device: str | None = None  # torch device of the search; None: the belief's device
     num_workers: int = 1  # CPU root parallelisation: processes growing one tree each, one thread each (parallel.py)
@@ -135,6 +144,7 @@ class VOPPConfig:
             (self.num_candidates >= 2, f"num_candidates must be >= 2, got {self.num_candidates}"),
             (self.k_a > 0 and self.alpha_a >= 0, f"k_a must be > 0 and alpha_a >= 0, got {self.k_a}, {self.alpha_a}"),
             (self.leaf_value in ("heuristic", "zero"), f"leaf_value must be 'heuristic' or 'zero', got {self.leaf_value!r}"),
+            (self.partial_value in ("leaf", "soft"), f"partial_value must be 'leaf' or 'soft', got {self.partial_value!r}"),
             (self.leaf_estimate in LEAF_ESTIMATES, f"leaf_estimate must be one of {LEAF_ESTIMATES}, got {self.leaf_estimate!r}"),
             (self.max_simulations is None or self.max_simulations >= 1, "max_simulations must be >= 1 or None"),
             (self.dtype.is_floating_point, f"dtype must be a float dtype, got {self.dtype}"),
@@ -175,6 +185,7 @@ class VOPP(Planner):
         self.task, self.world_model, self.config = task, world_model, config
         self.num_actions = world_model.num_actions
         self.gamma = task.discount if config.gamma is None else config.gamma
+        self._log_num_actions_over_eta = math.log(self.num_actions) / config.eta
         use_heuristic = config.leaf_value == "heuristic" and callable(getattr(task, "heuristic_value", None))
         self._heuristic = task.heuristic_value if use_heuristic else None
         self.tree: BeliefTree | None = None
@@ -206,6 +217,10 @@ class VOPP(Planner):
             while True:
                 iterations += 1
                 root_states = belief.sample(sims_per_iteration, self._generator).to(cfg.dtype)
+                # Systematic resampling returns the states in particle order; the descent's groups
+                # take their first members to open branches, so the order must be random.
+                order = torch.randperm(sims_per_iteration, generator=self._generator, device=device)
+                root_states = root_states.index_select(0, order)
                 levels, steps, depth = self._descend(root_states, cfg.depth_at(iterations), deadline)
                 backup_start = time.perf_counter()
                 self._backup(levels)
@@ -364,11 +379,15 @@ class VOPP(Planner):
         tree.reserve(n)
 
         # Act from the reference policy softmax(eta Psi(b, .)) over the actions PW opens, then step.
+        # Opened actions never backed up at the node are tried first (uniformly among them).
         logits = tree["psi"].index_select(0, nodes) * cfg.eta
+        untried = tree["psi_set"].index_select(0, nodes) == 0
         if cfg.k_a < self.num_actions:
             opened = torch.ceil(cfg.k_a * tree["visits"].index_select(0, nodes) ** cfg.alpha_a).clamp_(1, self.num_actions)
             closed = tree["action_rank"].index_select(0, nodes) >= opened.to(torch.int16)[:, None]
             logits = logits.masked_fill_(closed, -torch.inf)
+            untried &= ~closed
+        logits = logits.masked_fill_(untried, _UNTRIED_LOGIT)
         actions = self._sample_actions(logits)
         next_states = wm.sample_next_states(states, actions, generator=generator)
         rewards = task.reward(states, actions, next_states)
@@ -498,7 +517,7 @@ class VOPP(Planner):
     def _prior(self, nodes: torch.Tensor) -> torch.Tensor:
         """The reference preference H(b) + (1/eta) log pi_0(a | b) = H(b) - log|A| / eta (pi_0
         uniform, H(b) the node's current leaf estimate): ``[B] -> [B, 1]``."""
-        prior = self.tree.leaf_estimate(nodes) - math.log(self.num_actions) / self.config.eta
+        prior = self.tree.leaf_estimate(nodes) - self._log_num_actions_over_eta
         return prior.to(self.config.dtype)[:, None]
 
     def _current_psi(self, nodes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -538,7 +557,10 @@ class VOPP(Planner):
             psi = torch.lerp(prior.expand(-1, self.num_actions), psi - self._log_sum_exp(psi)[:, None] + q, expanded)
             tree["psi"].index_copy_(0, nodes, psi)
             tree["psi_set"].index_copy_(0, nodes, expanded)
-            weighted = tree["visits"].index_select(0, nodes) * self._log_sum_exp(psi).double()
+            value = self._log_sum_exp(psi)
+            if self.config.partial_value == "leaf":  # H(b) until every action of b has been tried
+                value = torch.lerp(prior[:, 0] + self._log_num_actions_over_eta, value, expanded.amin(dim=1))
+            weighted = tree["visits"].index_select(0, nodes) * value.double()
             delta = weighted - tree["weighted_value"].index_select(0, nodes)
             tree.flat("action_return").index_add_(0, tree["parent"].index_select(0, nodes), gamma * delta)
             tree["weighted_value"].index_copy_(0, nodes, weighted)
@@ -553,6 +575,9 @@ class VOPP(Planner):
         scratch.index_copy_(0, nodes, position)
         keep = (scratch.index_select(0, nodes) == position) & (nodes != SINK)
         return nodes.index_select(0, torch.nonzero(keep).squeeze(1))
+
+
+_UNTRIED_LOGIT = 1e4  # eta Psi of an opened action not yet tried at a node: far above any preference
 
 
 def _exp_shifted(x: torch.Tensor, top: torch.Tensor) -> torch.Tensor:

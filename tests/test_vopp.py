@@ -413,12 +413,34 @@ def test_bench_planner_writes_rates_and_a_profile(tmp_path, capsys):
     from voila.cli import main
 
     out = tmp_path / "bench.json"
-    args = ["bench", "planner", "--budget", "0.2", "--runs", "2", "--num-parallel-sims", "256", "--max-depth", "5",
-            "--threads", "1", "--no-reference", "--profile", "--json", str(out)]
+    args = ["bench", "planner", "--budget", "0.2", "--runs", "2", "--tuned", "256", "--threads", "1",
+            "--no-reference", "--profile", "--json", str(out)]
     assert main(args) in (0, None)
     result = json.loads(out.read_text())
-    assert result["num_parallel_sims"] == 256 and 1 <= result["max_depth_reached"] <= 5
-    assert result["sim_steps_per_s"] > result["sims_per_s"] > 0  # several steps per simulation
+    default, tuned = result["configurations"]
+    assert default["name"] == "default" and default["num_parallel_sims"] == voila.VOPPConfig.num_parallel_sims
+    assert tuned["num_parallel_sims"] == 256 and 1 <= tuned["max_depth_reached"] <= voila.VOPPConfig.max_depth
+    for row in (default, tuned):
+        assert row["sim_steps_per_s"] > row["sims_per_s"] > 0  # several steps per simulation
+        assert 0 < row["model_time_share"] < 1
     shares = [row["self_cpu_share"] for row in result["profile"]]
     assert len(shares) == 15 and shares == sorted(shares, reverse=True) and 0 < sum(shares) <= 1 + 1e-9
     assert all(row["calls"] >= 1 for row in result["profile"])
+
+
+# --- leaf estimates -------------------------------------------------------------------------------
+def test_mean_minus_sd_leaf_estimate_does_not_fall_with_arrivals():
+    from voila.planning.tree import BeliefTree
+
+    tree = BeliefTree(3, 1, (1,), torch.float32, torch.float32, torch.device("cpu"), leaf_estimate="mean_minus_sd")
+    tree.new_nodes(2, parent=torch.zeros(2, dtype=torch.long))  # rows 2 (few arrivals) and 3 (many)
+    values = torch.randn(2000, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 3.0 + 10.0
+    nodes = torch.cat([torch.full((20,), 2), torch.full((1980,), 3)])
+    tree.add_arrivals(nodes, values, torch.ones(2000, dtype=torch.bool))
+    estimate = tree.leaf_estimate(torch.tensor([2, 3]))
+    for row, chunk in ((0, values[:20]), (1, values[20:])):
+        assert float(estimate[row]) == pytest.approx(float(chunk.mean() - chunk.std()), rel=1e-9)
+    # Both near 10 - 3, whatever the number of arrivals (the minimum of 1980 draws lies near 10 - 3 * 3.4).
+    assert abs(float(estimate[0]) - 7.0) < 2.0 and abs(float(estimate[1]) - 7.0) < 0.3
+    tree.add_arrivals(torch.tensor([1]), torch.tensor([5.0], dtype=torch.float64), torch.tensor([True]))
+    assert float(tree.leaf_estimate(torch.tensor([1]))[0]) == 5.0  # one arrival: no spread yet

@@ -1,7 +1,12 @@
 """``voila bench planner``: VOPP's search throughput beside pomdp_py's POMCP, in one process.
 
-Both planners plan from the problem's initial belief with the true model for the same budget,
-after a warm-up, ``--runs`` times each; the JSON reports medians. Rates per wall-clock second
+VOPP plans from the problem's initial belief at its default configuration (the one ``voila
+evaluate`` and ``voila demo`` plan with) first, then at each tuned ``--tuned`` batch size, and
+pomdp_py's POMCP with the true model after them, all for the same budget, after a warm-up,
+``--runs`` times each; the JSON reports medians per configuration and each one's ratio to the one
+POMCP reference. With ``--model DIR`` VOPP plans with a learned model (no POMCP reference) and
+``model_time_share`` gives the share of the plan inside the model's calls (its networks).
+Rates per wall-clock second
 (``*_per_s``, the ratio the issue asks for) sit beside rates per CPU-second of the process
 (``*_per_cpu_s``, with ``--workers`` the worker processes' CPU time included) and the share of a
 core the planner got (``cpu_share``): on a shared machine the wall-clock rates fall with the
@@ -166,14 +171,44 @@ def _median_of(runs: list[dict], key: str) -> float:
     return statistics.median(r[key] for r in runs)
 
 
-def run_vopp(problem, config: VOPPConfig, budget_s: float, runs: int, seed: int) -> dict:
-    """Median VOPP throughput over ``runs`` plans from b_0 (after one warm-up plan)."""
-    planner = VOPP(problem.task, problem.world_model, config)
+class TimedWorldModel:
+    """A world model that adds the wall-clock seconds of its calls to ``seconds`` (for the share of
+    a plan spent in a learned model's networks)."""
+
+    def __init__(self, world_model):
+        self.inner, self.seconds = world_model, 0.0
+        self.state_dim, self.obs_shape, self.num_actions = world_model.state_dim, world_model.obs_shape, world_model.num_actions
+
+    def _timed(self, method, *args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return method(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - start
+
+    def sample_next_states(self, states, actions, generator=None):
+        return self._timed(self.inner.sample_next_states, states, actions, generator=generator)
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return self._timed(self.inner.sample_observations, next_states, actions, generator=generator)
+
+    def log_likelihood(self, next_states, actions, observations):
+        return self._timed(self.inner.log_likelihood, next_states, actions, observations)
+
+
+def run_vopp(problem, config: VOPPConfig, budget_s: float, runs: int, seed: int, world_model=None) -> dict:
+    """Median VOPP throughput over ``runs`` plans from b_0 (after one warm-up plan), with the
+    problem's true model or ``world_model``; with a single process, ``model_time_share`` is the
+    share of the plan's wall-clock time spent inside the world model's calls."""
+    timed = TimedWorldModel(world_model or problem.world_model) if config.num_workers == 1 else None
+    planner = VOPP(problem.task, timed or world_model or problem.world_model, config)
     belief = problem.initial_belief(2000, generator=torch.Generator().manual_seed(seed))
     planner.plan(belief, budget_s)  # warm-up: allocations, first-call costs
     results = []
     for _ in range(runs):
         cpu = time.process_time()
+        if timed is not None:
+            timed.seconds = 0.0
         _, info = planner.plan(belief, budget_s)
         cpu = time.process_time() - cpu + info.get("cpu_s", 0.0)  # + the worker processes' CPU time
         results.append(
@@ -185,6 +220,7 @@ def run_vopp(problem, config: VOPPConfig, budget_s: float, runs: int, seed: int)
                 "max_depth_reached": info["max_depth"],
                 "tree_nodes": info["tree_nodes"],
                 "iterations": info["iterations"],
+                **({"model_time_share": timed.seconds / info["time_s"]} if timed is not None else {}),
             }
         )
     return {key: _median_of(results, key) for key in results[0]}
@@ -241,25 +277,29 @@ def run_pomcp(problem, budget_s: float, runs: int, depth: int, seed: int) -> dic
 
 
 def register(bench_subparsers) -> None:
-    parser = bench_subparsers.add_parser("planner", help="VOPP search throughput vs pomdp_py's POMCP (JSON)")
+    parser = bench_subparsers.add_parser(
+        "planner", help="VOPP search throughput at its defaults (then tuned settings) vs pomdp_py's POMCP (JSON)"
+    )
     parser.add_argument("--problem", default="floor-positioning", help="problem name (the reference needs floor-positioning)")
+    parser.add_argument("--model", default="true", help="'true' or a learned model directory (then no POMCP reference)")
     parser.add_argument("--budget", type=float, default=1.0, help="planning seconds per measured plan")
-    parser.add_argument("--runs", type=int, default=5, help="measured plans per planner (median reported)")
-    parser.add_argument("--num-parallel-sims", type=int, default=VOPPConfig.num_parallel_sims)
-    parser.add_argument("--max-depth", type=int, default=VOPPConfig.max_depth, help="VOPP's maximum search depth")
+    parser.add_argument("--runs", type=int, default=5, help="measured plans per configuration (median reported)")
+    parser.add_argument(
+        "--tuned", default="16384", metavar="N[,N...]",
+        help="num_parallel_sims of the tuned configurations reported after the default ('' for none)",
+    )
     parser.add_argument("--pomcp-depth", type=int, default=VOPPConfig.max_depth, help="POMCP's max_depth")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     parser.add_argument(
         "--workers", type=int, default=VOPPConfig.num_workers,
-        help="VOPP worker processes (root parallelisation, one thread each; 2 on a 2-core CPU)",
+        help="VOPP worker processes of every configuration (root parallelisation, one thread each)",
     )
     parser.add_argument("--device", default="cpu", help="torch device of VOPP")
-    parser.add_argument("--dtype", default="float32", choices=["float32", "float64"], help="VOPP's float dtype")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-reference", action="store_true", help="skip the pomdp_py POMCP reference")
     parser.add_argument("--json", default=None, help="also write the JSON here")
     parser.add_argument(
-        "--profile", action="store_true", help="add VOPP's top operators by CPU time (torch.profiler, one extra plan)"
+        "--profile", action="store_true", help="add VOPP's top operators by CPU time at the defaults (one extra plan)"
     )
     parser.set_defaults(func=run)
 
@@ -267,47 +307,48 @@ def register(bench_subparsers) -> None:
 def run(args) -> None:
     if args.runs < 1 or args.budget <= 0:
         raise SystemExit("--runs must be >= 1 and --budget > 0")
+    try:
+        tuned = [int(n) for n in args.tuned.split(",") if n.strip()]
+    except ValueError:
+        raise SystemExit(f"--tuned takes comma-separated integers, got {args.tuned!r}") from None
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     problem = make(args.problem)
-    config = VOPPConfig(
-        num_parallel_sims=args.num_parallel_sims,
-        max_depth=args.max_depth,
-        device=args.device,
-        dtype=getattr(torch, args.dtype),
-        seed=args.seed,
-        num_workers=args.workers,
-    )
-    vopp = run_vopp(problem, config, args.budget, args.runs, args.seed)
+    world_model = None
+    if args.model != "true":
+        from voila.experiments.evaluate import resolve_world_model
+
+        world_model = resolve_world_model(problem, args.model, args.device)
+    default = VOPPConfig(device=args.device, seed=args.seed, num_workers=args.workers)
+    configurations = [("default", default)] + [
+        (f"tuned: num_parallel_sims {n}", replace(default, num_parallel_sims=n)) for n in tuned
+    ]
+    results = []
+    for name, config in configurations:
+        vopp = run_vopp(problem, config, args.budget, args.runs, args.seed, world_model)
+        results.append({"name": name, "num_parallel_sims": config.num_parallel_sims, **vopp})
     result = {
         "problem": args.problem,
+        "model": args.model,
         "budget_s": args.budget,
         "runs": args.runs,
         "torch_threads": torch.get_num_threads(),
         "device": args.device,
-        "num_parallel_sims": config.num_parallel_sims,
-        "num_workers": config.num_workers,
-        **vopp,
-        "vopp_config": {k: (str(v) if isinstance(v, torch.dtype) else v) for k, v in asdict(config).items()},
+        "num_workers": args.workers,
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "configurations": results,
+        "vopp_default_config": {k: (str(v) if isinstance(v, torch.dtype) else v) for k, v in asdict(default).items()},
     }
     if args.profile:
-        result["profile"] = profile_vopp(problem, replace(config, num_workers=1), args.budget, args.seed)
-    if not args.no_reference:
+        result["profile"] = profile_vopp(problem, replace(default, num_workers=1), args.budget, args.seed)
+    if not args.no_reference and args.model == "true":
         if args.problem != "floor-positioning":
             raise SystemExit("the pomdp_py reference exists for floor-positioning only; pass --no-reference")
         pomcp = run_pomcp(problem, args.budget, args.runs, args.pomcp_depth, args.seed)
-        result.update(
-            {
-                "reference": "pomdp_py POMCP",
-                "reference_sim_steps_per_s": pomcp["sim_steps_per_s"],
-                "reference_sims_per_s": pomcp["sims_per_s"],
-                "reference_sim_steps_per_cpu_s": pomcp["sim_steps_per_cpu_s"],
-                "reference_cpu_share": pomcp["cpu_share"],
-                "reference_max_depth": args.pomcp_depth,
-                "ratio_vs_reference": vopp["sim_steps_per_s"] / pomcp["sim_steps_per_s"],
-                "ratio_vs_reference_cpu": vopp["sim_steps_per_cpu_s"] / pomcp["sim_steps_per_cpu_s"],
-            }
-        )
+        result["reference"] = {"name": "pomdp_py POMCP", "max_depth": args.pomcp_depth, **pomcp}
+        for row in results:
+            row["ratio_vs_reference"] = row["sim_steps_per_s"] / pomcp["sim_steps_per_s"]
+            row["ratio_vs_reference_cpu"] = row["sim_steps_per_cpu_s"] / pomcp["sim_steps_per_cpu_s"]
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:

@@ -444,3 +444,22 @@ def test_mean_minus_sd_leaf_estimate_does_not_fall_with_arrivals():
     assert abs(float(estimate[0]) - 7.0) < 2.0 and abs(float(estimate[1]) - 7.0) < 0.3
     tree.add_arrivals(torch.tensor([1]), torch.tensor([5.0], dtype=torch.float64), torch.tensor([True]))
     assert float(tree.leaf_estimate(torch.tensor([1]))[0]) == 5.0  # one arrival: no spread yet
+
+
+def test_cli_planner_options_reach_the_planner_and_its_log(tmp_path, capsys):
+    from voila.cli import main
+
+    path = tmp_path / "opts.json"
+    args = ["evaluate", "floor-positioning", "--planner", "vopp", "--episodes", "1", "--planning-time", "0.05",
+            "--particles", "100", "--threads", "1", "--json", str(path),
+            "--planner-option", "leaf_estimate=mean_minus_sd", "--planner-option", "k_o=2", "--planner-option", "gamma=null"]
+    assert main(args) == 0
+    options = json.loads(path.read_text())["config"]["planner_options"]
+    assert options["leaf_estimate"] == "mean_minus_sd" and options["k_o"] == 2 and options["gamma"] is None
+    capsys.readouterr()
+    assert main(args[:-6] + ["--planner-option", "bogus=1"]) == 2
+    assert "unknown option 'bogus' of the 'vopp' planner; known: eta" in capsys.readouterr().err
+    assert main(args[:-6] + ["--planner-option", "eta"]) == 2
+    assert "takes KEY=VALUE" in capsys.readouterr().err
+    assert main(args[:-6] + ["--planner-option", "partial_value=hard"]) == 2
+    assert "partial_value must be 'leaf' or 'soft'" in capsys.readouterr().err

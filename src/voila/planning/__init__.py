@@ -71,4 +71,7 @@ def make_planner(
     return PLANNERS[name](task, world_model, seed, lam, workers, dict(options or {}))
 
 
-__all__ = ["PLANNERS", "PLANNER_CONFIGS", "VOPP", "GreedyConfig", "GreedyPlanner", "Planner", "VOPPConfig", "make_planner", "parse_planner_options"]
+__all__ = [
+    "PLANNERS", "PLANNER_CONFIGS", "VOPP", "GreedyConfig", "GreedyPlanner", "Planner", "VOPPConfig", "make_planner",
+    "parse_planner_options",
+]

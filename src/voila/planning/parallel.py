@@ -10,8 +10,9 @@ action values are then combined, each tree's Q weighted by its visits,
 
 and the planner acts argmax_a over the actions some worker expanded. Q and N are on the same
 scale in every tree; the preferences Psi are not (each backup adds Q - V, and the trees run
-different numbers of backups), so they are not what is combined. This is root parallelisation as known from parallel MCTS: the trees are
-independent, so the wall-clock throughput adds up across cores without any locking.
+different numbers of backups), so they are not what is combined. This is root parallelisation
+as known from parallel MCTS: the trees are independent, so the wall-clock throughput adds up
+across cores without any locking.
 
 The workers are started once per (task, world model, number of workers) as fresh interpreters
 (``python -m voila.planning.worker``: fork is unsafe once OpenMP threads have started, and
@@ -71,7 +72,8 @@ def _recv(connection: Connection):
 def serve(fd: int, threads: int) -> None:
     """A worker process's loop on the socket ``fd``. The first message is ``(task, world_model)``;
     then ``("plan", key, config, particles, log_weights, budget_s)`` -> ``("ok", info)`` (the
-    plan's ``info``, with the root's ``root_q`` and ``root_visits``) or ``("error", traceback)``; ``("drop", key)``; ``("close",)``."""
+    plan's ``info``, with the root's ``root_q`` and ``root_visits``) or ``("error", traceback)``;
+    ``("drop", key)``; ``("close",)``."""
     from voila.planning.vopp import VOPP  # here, not at import: vopp imports this module
 
     torch.set_num_threads(threads)

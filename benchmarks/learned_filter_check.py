@@ -26,7 +26,7 @@ def main() -> None:
     ap.add_argument("--lam", type=float, default=1.0)
     args = ap.parse_args()
     p = voila.make("floor-positioning")
-    true = p.world_model
+    true = p.true_model
     models = {"exact": true, "learned": load_world_model(args.model),
               "learned_bfloat16": load_world_model(args.model, dtype="bfloat16")}
     g = torch.Generator().manual_seed(0)

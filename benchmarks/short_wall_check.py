@@ -56,7 +56,7 @@ def main() -> None:
     torch.set_num_threads(1)
     problem = voila.make("floor-positioning")
     model = load_world_model(args.model)
-    states, actions = wall_blocked_moves(problem.world_model)
+    states, actions = wall_blocked_moves(problem.true_model)
     rep_s, rep_a = states.repeat_interleave(args.samples, 0), actions.repeat_interleave(args.samples)
     samples = model.sample_next_states(rep_s, rep_a, generator=torch.Generator().manual_seed(0))
     leak = float(((samples - rep_s).norm(dim=1) > 0.02).float().mean())

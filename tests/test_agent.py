@@ -20,8 +20,8 @@ def test_run_episode_with_a_known_floor_reaches_the_goal(problem):
     start = torch.tensor([1.0, 0.3])
     particles = start + 0.01 * torch.randn(500, 2, generator=torch.Generator().manual_seed(0))
     belief = voila.ParticleBelief(particles)
-    planner = voila.GreedyPlanner(problem.task, problem.world_model)
-    result = voila.run_episode(problem, planner, problem.world_model, belief, planning_time_s=0.01,
+    planner = voila.GreedyPlanner(problem.task, problem.true_model)
+    result = voila.run_episode(problem, planner, problem.true_model, belief, planning_time_s=0.01,
                                initial_state=start, seed=3, record_particles=True)
     assert result.success
     assert result.steps[-1].terminal and result.steps[-1].reward == 100.0
@@ -43,7 +43,7 @@ def test_run_episode_stops_at_the_step_limit(problem):
         def plan(self, belief, time_budget_s):
             return 4, {"time_s": 0.0}
 
-    result = voila.run_episode(problem, Stay(), problem.world_model, problem.initial_belief(100), seed=0)
+    result = voila.run_episode(problem, Stay(), problem.true_model, problem.initial_belief(100), seed=0)
     assert result.num_steps == 200 and not result.success
     assert result.discounted_return == pytest.approx(-(1 - 0.99**200) / 0.01)
 
@@ -117,3 +117,27 @@ def test_model_fingerprint_changes_when_the_model_is_retrained(tmp_path):
     (tmp_path / "model.json").write_text('{"step": 2}')
     assert model_fingerprint(str(tmp_path)) != before
     assert model_fingerprint("true") == "true"
+
+
+def test_the_first_plan_sees_the_belief_updated_by_o0(problem):
+    """b_0 has x ~ U[0.8, 1.2] (sd 0.115); o_0's left/right readings (sd 0.01) pin x down before
+    the first plan, and the reading is the one the RSAC agent gets at reset."""
+    from voila.agent import episode_start, initial_observation
+
+    seen = []
+
+    class Record(voila.Planner):
+        def plan(self, belief, time_budget_s):
+            seen.append(belief)
+            return 4, {}
+
+    b0 = problem.initial_belief(2000, generator=torch.Generator().manual_seed(0))
+    state, _ = episode_start(problem, 9)
+    result = voila.run_episode(problem, Record(), problem.true_model, b0, seed=9, max_steps=1, record_particles=True)
+    assert result.initial_observation == initial_observation(problem, state, 9)[0].tolist()
+    first = seen[0]
+    assert float(b0.std()[0]) > 0.1 and float(first.std()[0]) < 0.02
+    assert abs(float(first.mean()[0]) - float(state[0, 0])) < 0.02
+    seen.clear()
+    blind = voila.run_episode(problem, Record(), problem.true_model, b0, seed=9, max_steps=1, observe_start=False)
+    assert blind.initial_observation is None and seen[0] is b0

@@ -21,9 +21,9 @@ def _walk_up(problem, true_state, steps, seed, n=4000, lam=1.0):
     state = torch.tensor([true_state], dtype=torch.float64)
     for _ in range(steps):
         a = torch.tensor([UP])
-        state = problem.world_model.sample_next_states(state, a)
-        obs = problem.world_model.sample_observations(state, a, generator=g)[0].float()
-        belief = belief.update(problem.world_model, UP, obs, FilterConfig(lam=lam), generator=g)
+        state = problem.true_model.sample_next_states(state, a)
+        obs = problem.true_model.sample_observations(state, a, generator=g)[0].float()
+        belief = belief.update(problem.true_model, UP, obs, FilterConfig(lam=lam), generator=g)
     return belief, state
 
 
@@ -50,7 +50,7 @@ def test_before_the_band_the_floor_stays_uncertain(problem):
 def test_impossible_observation_triggers_recovery_not_nan(problem):
     belief = problem.initial_belief(1000, generator=torch.Generator().manual_seed(0))
     impossible = torch.full((4,), float("inf"))
-    new = belief.update(problem.world_model, UP, impossible)
+    new = belief.update(problem.true_model, UP, impossible)
     assert new.info["recovered"]
     assert torch.isfinite(new.log_weights).all() and torch.isfinite(new.particles).all()
     torch.testing.assert_close(new.weights.sum(), torch.tensor(1.0))
@@ -59,7 +59,7 @@ def test_impossible_observation_triggers_recovery_not_nan(problem):
 
 
 def test_nan_likelihoods_of_some_particles_count_as_zero_weight(problem):
-    class HalfNaN(type(problem.world_model)):
+    class HalfNaN(type(problem.true_model)):
         def log_likelihood(self, next_states, actions, observations):
             ll = super().log_likelihood(next_states, actions, observations)
             return torch.where(next_states[:, 1] > 0.5, float("nan"), ll)
@@ -76,15 +76,15 @@ def test_larger_lambda_flattens_weights(problem):
     g = torch.Generator().manual_seed(0)
     belief = problem.initial_belief(2000, generator=g)
     obs = torch.tensor([0.2, 0.3, 1.8, 0.2])
-    sharp = belief.update(problem.world_model, 4, obs, FilterConfig(lam=1.0, resample_threshold=0.0))
-    flat = belief.update(problem.world_model, 4, obs, FilterConfig(lam=100.0, resample_threshold=0.0))
+    sharp = belief.update(problem.true_model, 4, obs, FilterConfig(lam=1.0, resample_threshold=0.0))
+    flat = belief.update(problem.true_model, 4, obs, FilterConfig(lam=100.0, resample_threshold=0.0))
     assert flat.info["ess"] > 5 * sharp.info["ess"]
 
 
 def test_resampling_happens_below_the_ess_threshold(problem):
     belief = problem.initial_belief(1000, generator=torch.Generator().manual_seed(0))
     obs = torch.tensor([0.2, 0.3, 1.8, 0.2])
-    new = belief.update(problem.world_model, 4, obs, FilterConfig(resample_threshold=0.5))
+    new = belief.update(problem.true_model, 4, obs, FilterConfig(resample_threshold=0.5))
     assert new.info["resampled"] and new.info["ess"] < 500
     torch.testing.assert_close(new.weights, torch.full((1000,), 1e-3))
 
@@ -124,12 +124,12 @@ def test_belief_input_errors(problem):
         problem.initial_belief(0)
     belief = problem.initial_belief(10)
     with pytest.raises(ValueError, match="action 9 is outside"):
-        belief.update(problem.world_model, 9, torch.zeros(4))
+        belief.update(problem.true_model, 9, torch.zeros(4))
     with pytest.raises(ValueError, match=r"observation must have shape \[1, 4\]"):
-        belief.update(problem.world_model, 0, torch.zeros(3))
+        belief.update(problem.true_model, 0, torch.zeros(3))
     with pytest.raises(ValueError, match="NaN"):
-        belief.update(problem.world_model, 0, torch.tensor([0.1, float("nan"), 0.1, 0.1]))
+        belief.update(problem.true_model, 0, torch.tensor([0.1, float("nan"), 0.1, 0.1]))
     with pytest.raises(ValueError, match="lambda must be > 0"):
-        belief.update(problem.world_model, 0, torch.zeros(4), FilterConfig(lam=0.0))
+        belief.update(problem.true_model, 0, torch.zeros(4), FilterConfig(lam=0.0))
     with pytest.raises(ValueError, match=r"shape \[B, 2\]"):
-        ParticleBelief(torch.zeros(10, 3)).update(problem.world_model, 0, torch.zeros(4))
+        ParticleBelief(torch.zeros(10, 3)).update(problem.true_model, 0, torch.zeros(4))

@@ -17,11 +17,11 @@ def test_experiment_runs_resumes_and_reports(tmp_path):
     results = json.loads((tmp_path / "results.json").read_text())
     for model in ("learned", "true_model"):
         for key in ("success_rate", "discounted_return_mean", "discounted_return_se", "episodes"):
-            assert key in results[model]
-        assert results[model]["episodes"] == 2
+            assert key in results["splits"]["default"][model]
+        assert results["splits"]["default"][model]["episodes"] == 2
     for key in ("num_transitions", "collection_time_s", "training_time_s"):
         assert key in results
-    assert results["num_transitions"] == 3000 and results["variant"]["learned"]["episodes"] == 1
+    assert results["num_transitions"] == 3000 and results["variants"]["swapped goals"]["learned"]["episodes"] == 1
     table = (tmp_path / "results.md").read_text()
     assert "| success rate (%) |" in table and "paper recurrent SAC" in table and "swapped goals" in table
     assert (tmp_path / "results.csv").read_text().startswith("metric,")
@@ -34,13 +34,25 @@ def test_experiment_runs_resumes_and_reports(tmp_path):
     log.write_text("\n".join(log.read_text().splitlines()[:2]) + "\n")
     second = run_experiment(cfg, tmp_path)
     untimed = lambda r: {k: v for k, v in r.items() if k != "planning_time_per_step_mean"}  # noqa: E731
-    assert untimed(second["learned"]) == untimed(first["learned"])  # same seeds, same numbers on CPU
-    assert untimed(second["true_model"]) == untimed(first["true_model"])
+    for model in ("learned", "true_model"):  # same seeds, same numbers on CPU
+        assert untimed(second["splits"]["default"][model]) == untimed(first["splits"]["default"][model])
     with pytest.raises(ValueError, match="holds another dataset"):
         run_experiment(ExperimentConfig(transitions=2000, train_override=TINY), tmp_path)
 
 
-def test_demo_runs_the_short_pipeline_on_its_embedded_default(monkeypatch, tmp_path, capsys):
+def test_demo_plans_with_the_shipped_model_by_default(monkeypatch, tmp_path):
+    from voila.cli import main
+
+    seen = {}
+    monkeypatch.setattr("voila.commands.demo.run_experiment", lambda cfg, out: pytest.fail("--train was not given"))
+    monkeypatch.setattr("voila.commands.demo.run_shipped", lambda cfg, out: seen.update(cfg=cfg, out=out))
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    cfg = seen["cfg"]
+    assert (cfg.problem, cfg.planner, cfg.episodes, cfg.planning_time_s) == ("floor-positioning", "vopp", 2, 0.5)
+    assert seen["out"] == tmp_path
+
+
+def test_demo_train_runs_the_short_pipeline_on_its_embedded_default(monkeypatch, tmp_path, capsys):
     from voila.cli import main
 
     seen = {}
@@ -50,9 +62,30 @@ def test_demo_runs_the_short_pipeline_on_its_embedded_default(monkeypatch, tmp_p
         return {"markdown": "| metric |"}
 
     monkeypatch.setattr("voila.commands.demo.run_experiment", fake_run)
-    assert main(["demo", "--out", str(tmp_path)]) == 0
+    monkeypatch.setattr("voila.commands.demo.run_shipped", lambda cfg, out: pytest.fail("--train was given"))
+    assert main(["demo", "--train", "--out", str(tmp_path)]) == 0
     cfg = seen["cfg"]
     assert (cfg.problem, cfg.profile, cfg.transitions, cfg.episodes, cfg.planning_time_s) == (
         "floor-positioning", "fast", 50_000, 5, 0.5)
     assert cfg.train_override == "" and cfg.variant_episodes == 0  # the fast profile as it is
     assert "voila experiment floor-positioning" in capsys.readouterr().out  # where the full run is
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_demo_on_the_shipped_model_writes_its_table_figure_and_how_to_train(tmp_path, capsys):
+    from voila.cli import main
+
+    args = ["demo", "--out", str(tmp_path), "--episodes", "1", "--planning-time", "0.02", "--particles", "300",
+            "--threads", "1"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    results = json.loads((tmp_path / "results.json").read_text())
+    for model in ("learned", "true_model"):
+        assert results["splits"]["default"][model]["episodes"] == 1
+    from voila.pretrained import ROOT, read_manifest
+    from voila.problems import DEFAULT_PROBLEM
+
+    assert results["config"]["model_fingerprint"] == read_manifest(ROOT / DEFAULT_PROBLEM)["fingerprint"]
+    assert "shipped learned model" in (tmp_path / "results.md").read_text() and "paper VOiLA" in out
+    assert (tmp_path / "belief_evolution.png").stat().st_size > 10_000
+    assert "voila demo --train" in out and "voila collect floor-positioning" in out and "voila train" in out

@@ -6,7 +6,7 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
-import floor_reference as ref
+from references import floor_positioning as ref
 import voila
 from voila.envs.floor_positioning import NUM_ACTIONS
 
@@ -49,7 +49,7 @@ def test_batched_step_equals_scalar_reference(problem):
     n = states.shape[0]
     all_states = states.repeat_interleave(NUM_ACTIONS, 0)
     actions = torch.arange(NUM_ACTIONS).repeat(n)
-    next_states = problem.world_model.sample_next_states(all_states, actions)
+    next_states = problem.true_model.sample_next_states(all_states, actions)
     rewards = problem.task.reward(all_states, actions, next_states)
     terminal = problem.task.is_terminal(next_states)
     expected = [ref.step(float(x), float(y), int(a)) for (x, y), a in zip(all_states.tolist(), actions.tolist())]
@@ -69,13 +69,13 @@ def test_observation_means_equal_scalar_reference(problem):
     states = _test_states(seed=1)
     expected = torch.tensor([ref.observation_mean(float(x), float(y)) for x, y in states.tolist()], dtype=torch.float64)
     assert torch.equal(observation_means(states), expected)
-    assert torch.equal(problem.world_model.observation_means(states), expected)
+    assert torch.equal(problem.true_model.observation_means(states), expected)
 
 
 def test_observation_noise_is_gaussian_with_std_0_01(problem):
     state = torch.tensor([[1.0, 0.45]], dtype=torch.float64).repeat(20000, 1)
     actions = torch.full((20000,), 4)
-    obs = problem.world_model.sample_observations(state, actions, generator=torch.Generator().manual_seed(0))
+    obs = problem.true_model.sample_observations(state, actions, generator=torch.Generator().manual_seed(0))
     noise = obs - torch.tensor([0.6, 0.45, 1.0, 0.05], dtype=torch.float64)
     assert noise.mean(0).abs().max() < 4 * 0.01 / math.sqrt(20000)
     assert (noise.std(0) - 0.01).abs().max() < 0.0003
@@ -88,7 +88,7 @@ def test_log_likelihood_is_the_exact_gaussian(problem):
     states = _test_states(500, seed=3)[:500]
     obs = torch.rand(500, 4, generator=g, dtype=torch.float64)
     actions = torch.randint(0, 9, (500,), generator=g)
-    got = problem.world_model.log_likelihood(states, actions, obs)
+    got = problem.true_model.log_likelihood(states, actions, obs)
     expected = torch.tensor([ref.log_likelihood(x, y, o) for (x, y), o in zip(states.tolist(), obs.tolist())], dtype=torch.float64)
     torch.testing.assert_close(got, expected, rtol=1e-10, atol=1e-8)
 
@@ -117,7 +117,7 @@ def test_task_constants_and_heuristic(problem):
 def test_task_variant_changes_reward_not_world():
     variant = voila.make("floor-positioning", true_goals=((1.0, 0.25), (1.0, 0.75)), goal_reward=50.0)
     state = torch.tensor([[0.95, 0.25]])
-    nxt = variant.world_model.sample_next_states(state, torch.tensor([5]))
+    nxt = variant.true_model.sample_next_states(state, torch.tensor([5]))
     assert variant.task.is_terminal(nxt).item()
     assert variant.task.reward(state, torch.tensor([5]), nxt).item() == 50.0
     with pytest.raises(TypeError, match="bad task option"):
@@ -151,7 +151,7 @@ def test_gymnasium_env_passes_checker_and_follows_spec():
 
 
 def test_bad_input_errors(problem):
-    wm, task = problem.world_model, problem.task
+    wm, task = problem.true_model, problem.task
     good = torch.zeros(3, 2) + 0.5
     with pytest.raises(ValueError, match=r"shape \[B, 2\]"):
         wm.sample_next_states(torch.zeros(3, 3), torch.zeros(3, dtype=torch.long))

@@ -1,5 +1,5 @@
 """FloorPositioning's exact-DP reference values (voila.experiments.optimum) against breadth-first
-search on the scalar simulator written from the spec (tests/floor_reference.py)."""
+search on the scalar simulator written from the spec (tests/references/floor_positioning.py)."""
 
 import json
 from collections import deque
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import voila
-from floor_reference import step
+from references.floor_positioning import step
 from voila.cli import main
 from voila.experiments.optimum import optimum_report, optimum_values
 
@@ -124,5 +124,9 @@ def test_optimum_command(tmp_path, capsys):
     report = json.loads(out.read_text())
     assert report["test states"]["states"] == 3 and report["b_0"]["states"] == 8
     assert "bound on any policy" in capsys.readouterr().out
-    assert main(["optimum", "target-finding"]) == 2
-    assert "floor-positioning only" in capsys.readouterr().err
+    import toy_problem
+    from voila.problems import register
+
+    register(toy_problem.SPEC, replace=True)
+    assert main(["optimum", toy_problem.NAME]) == 2
+    assert "has no exact bound analysis; problems with one: floor-positioning" in capsys.readouterr().err

@@ -190,10 +190,12 @@ def test_agent_episodes_see_the_same_states_and_noise_as_planner_episodes():
     actions = [5, 5, 8, 2, 1, 4, 3, 0, 6, 7] * 20
     for seed in (0, 7):
         belief = problem.initial_belief(50, generator=torch.Generator().manual_seed(seed + 2))
-        planned = run_episode(problem, _Replay(actions), problem.world_model, belief, seed=seed, max_steps=15)
+        planned = run_episode(problem, _Replay(actions), problem.true_model, belief, seed=seed, max_steps=15)
         acted = run_agent_episode(problem, _Replay(actions), seed=seed, max_steps=15)
         for p, a in zip(planned.steps, acted.steps, strict=True):
-            assert (p.state, p.next_state, p.observation, p.reward) == (a.state, a.next_state, a.observation, a.reward)
+            assert (p.state, p.next_state, p.reward) == (a.state, a.next_state, a.reward)
+            # the agent perceives the Gymnasium space's float32 readings of the same draw
+            assert np.float32(p.observation).tolist() == a.observation
         assert planned.discounted_return == acted.discounted_return
 
 
@@ -222,7 +224,8 @@ def test_voila_evaluate_runs_a_trained_rsac_agent(tmp_path, capsys):
 
 def test_greedy_env_episode_reports_success_from_the_environment():
     trainer = _memory_trainer("unused-run-dir", eval_episodes=1)  # no train(): nothing is written
-    result = run_env_episode(CueMemoryEnv(), trainer.agent.actor, seed=3, gamma=0.9, max_steps=MEMORY_STEPS)
+    policy = RSACPolicy(trainer.agent.actor, trainer.config, {}, trainer.transitions)
+    result = run_env_episode(CueMemoryEnv(), policy, seed=3, gamma=0.9, max_steps=MEMORY_STEPS).totals()
     assert result["steps"] == MEMORY_STEPS
     assert result["discounted_return"] == pytest.approx(0.9**4 * (1.0 if result["success"] else -1.0))
 
@@ -232,3 +235,52 @@ def test_first_reaching_reads_the_data_efficiency_figure_off_the_curve():
     assert first_reaching(curve, 0.95) == 5000
     assert first_reaching(curve, 1.0) == 10000
     assert first_reaching(curve[:2], 1.0) is None
+
+
+class PixelCueEnv(CueMemoryEnv):
+    """CueMemoryEnv seen as uint8 pixels [1, 2, 2]: the cue / decision readings scaled to 0..255."""
+
+    def __init__(self, delay: int = 2):
+        super().__init__(delay)
+        self.observation_space = gym.spaces.Box(0, 255, shape=(1, 2, 2), dtype=np.uint8)
+
+    def _pixels(self, obs):
+        return np.tile(np.round((obs + 1) * 127.5).astype(np.uint8), 2).reshape(1, 2, 2)
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = super().reset(seed=seed, options=options)
+        return self._pixels(obs), info
+
+    def step(self, action):
+        obs, *rest = super().step(action)
+        return (self._pixels(obs), *rest)
+
+
+def test_buffer_stores_images_as_uint8_and_samples_float(tmp_path):
+    buffer = EpisodeBuffer(capacity=3, max_steps=4, obs_dim=12, obs_dtype=torch.uint8)
+    g = torch.Generator().manual_seed(0)
+    episodes = [torch.randint(0, 256, (length + 1, 12), generator=g, dtype=torch.uint8) for length in (2, 4, 3)]
+    for obs in episodes:
+        length = obs.shape[0] - 1
+        buffer.add(obs, torch.zeros(length, dtype=torch.int64), torch.ones(length), torch.zeros(length))
+    assert buffer.observations.dtype == torch.uint8
+    batch = buffer.sample(8, torch.Generator().manual_seed(1))
+    assert batch.observations.dtype == torch.float32
+    for row, length in zip(batch.observations, batch.lengths.tolist()):  # each row is one stored episode, exactly
+        assert any(torch.equal(row[: length + 1], e.float()) for e in episodes if e.shape[0] == length + 1)
+    with pytest.raises(TypeError, match="uint8"):
+        buffer.add(episodes[0].float(), torch.zeros(2, dtype=torch.int64), torch.ones(2), torch.zeros(2))
+    restored = EpisodeBuffer(capacity=3, max_steps=4, obs_dim=12, obs_dtype=torch.uint8)
+    restored.load_state(buffer.state_tensors(), buffer.size, buffer.next)
+    assert torch.equal(restored.observations, buffer.observations)
+    with pytest.raises(ValueError, match="do not match"):
+        EpisodeBuffer(capacity=3, max_steps=4, obs_dim=12).load_state(buffer.state_tensors(), buffer.size, buffer.next)
+    # the trainer keeps an image environment's pixels as uint8 through training and a resume
+    config = RSACConfig(seed=0, eval_episodes=2, eval_every=40, initial_random_episodes=2, batch_episodes=4)
+    trainer = RSACTrainer(PixelCueEnv, config, tmp_path / "px", "pixel-cue", 3, progress=False)
+    trainer.train(40)
+    assert trainer.updates > 0 and trainer.buffer.observations.dtype == torch.uint8
+    stored = trainer.buffer.observations[: len(trainer.buffer)]
+    assert int(stored.max()) == 255  # the cue +1 as a bright pixel, not squashed to 1.0
+    resumed = RSACTrainer(PixelCueEnv, config, tmp_path / "px", "pixel-cue", 3, progress=False)
+    assert torch.equal(resumed.buffer.observations, trainer.buffer.observations)

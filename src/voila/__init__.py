@@ -1,6 +1,6 @@
 """VOiLA: vectorized online POMDP planning with learned diffusion models.
 
-The public API: problems (``make``, ``problems``), the interfaces (``WorldModel``, ``Task``,
+The public API: problems (``make``, ``problems``, ``register`` a ``ProblemSpec``), the interfaces (``WorldModel``, ``Task``,
 ``ParticleBelief``, ``Planner``), planners and the online loop (``run_episode``).
 """
 
@@ -10,7 +10,7 @@ from voila.envs.gym_env import register_envs
 from voila.learning import load_world_model
 from voila.planning import VOPP, GreedyConfig, GreedyPlanner, Planner, VOPPConfig, make_planner
 from voila.pomdp import Task, WorldModel, unchecked
-from voila.problems import Problem, make, problems
+from voila.problems import Problem, ProblemSpec, Split, make, problems, register
 
 register_envs()
 
@@ -22,6 +22,8 @@ __all__ = [
     "ParticleBelief",
     "Planner",
     "Problem",
+    "ProblemSpec",
+    "Split",
     "StepRecord",
     "Task",
     "VOPP",
@@ -31,6 +33,7 @@ __all__ = [
     "make",
     "make_planner",
     "problems",
+    "register",
     "run_episode",
     "systematic_resample",
     "unchecked",

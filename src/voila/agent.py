@@ -5,6 +5,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import math
+import statistics
+
 import torch
 
 from voila.belief import FilterConfig, ParticleBelief
@@ -37,7 +40,8 @@ class EpisodeResult:
     success: bool = False  # the task was completed within the step limit
     discounted_return: float = 0.0  # sum_t gamma^t r_t
     undiscounted_return: float = 0.0  # sum_t r_t
-    initial_particles: list | None = None  # b_0's particles, if recorded
+    initial_particles: list | None = None  # the particles the first plan starts from (after o_0), if recorded
+    initial_observation: list | None = None  # o_0, the reading of the start state
 
     @property
     def num_steps(self) -> int:
@@ -67,11 +71,36 @@ class EpisodeResult:
         }
 
 
-def episode_start(task, seed: int) -> tuple[torch.Tensor, torch.Generator]:
-    """The true initial state ``[1, S]`` (float64) of the test episode with ``seed`` and the
-    simulator's generator that drew it (its later draws are the episode's noise)."""
+def summarize(episodes: list[dict]) -> dict:
+    """Success rate, mean and standard error of the discounted return, steps, planning time."""
+    n = len(episodes)
+    returns = [e["discounted_return"] for e in episodes]
+    se = statistics.stdev(returns) / math.sqrt(n) if n > 1 else 0.0
+    return {
+        "episodes": n,
+        "success_rate": sum(e["success"] for e in episodes) / n,
+        "discounted_return_mean": statistics.fmean(returns),
+        "discounted_return_se": se,
+        "steps_mean": statistics.fmean(e["steps"] for e in episodes),
+        "planning_time_per_step_mean": statistics.fmean(e["planning_time_per_step"] for e in episodes),
+    }
+
+
+def episode_start(problem: Problem, seed: int) -> tuple[torch.Tensor, torch.Generator]:
+    """The true initial state ``[1, S]`` (float64) of the test episode with ``seed`` (drawn from
+    the problem's split) and the simulator's generator that drew it (its later draws are the
+    episode's noise)."""
     generator = torch.Generator().manual_seed(seed)
-    return task.sample_initial_states(1, generator=generator).double(), generator
+    return problem.sample_start_states(1, generator=generator).double(), generator
+
+
+def initial_observation(problem: Problem, state: torch.Tensor, seed: int) -> torch.Tensor:
+    """o_0 of the episode with ``seed``: the simulator's reading of the start state ``[1, S]``
+    with the null action (as the Gymnasium reset returns it): ``-> [1, *obs_shape]``. Drawn from
+    its own generator (``seed + 3``), so that the episode's shared noise stream stays aligned
+    whoever acts."""
+    generator = torch.Generator().manual_seed(seed + 3)
+    return problem.simulator.sample_observations(state, torch.tensor([problem.null_action]), generator=generator)
 
 
 def simulate_step(
@@ -84,7 +113,7 @@ def simulate_step(
     Every episode loop goes through here, so the simulator's draws from ``generator`` are the same
     whoever acts.
     """
-    task, simulator = problem.task, problem.world_model
+    task, simulator = problem.task, problem.simulator
     actions = torch.tensor([action])
     next_state = simulator.sample_next_states(state, actions, generator=generator)
     reward = float(task.reward(state, actions, next_state)[0])
@@ -114,30 +143,38 @@ def run_episode(
     initial_state: torch.Tensor | None = None,
     max_steps: int | None = None,
     record_particles: bool = False,
+    observe_start: bool = True,
     on_step: Callable[[StepRecord], None] | None = None,
 ) -> EpisodeResult:
-    """Run one episode of ``problem``'s simulator (its true model, in float64) with ``planner``.
+    """Run one episode of ``problem``'s simulator (in float64) with ``planner``.
 
     ``world_model`` is the agent's model for the belief update (the true one or a learned one);
-    ``belief`` the agent's initial belief. ``seed`` fixes the true initial state (unless
-    ``initial_state [S]`` is given), the simulator's noise and the filter's randomness.
+    ``belief`` the agent's b_0. With ``observe_start`` the belief is first updated by o_0 (see
+    :func:`initial_observation`, :meth:`ParticleBelief.observe`), so the first plan knows what
+    the reset showed. ``seed`` fixes the true initial state (unless ``initial_state [S]`` is
+    given), the simulator's noise and the filter's randomness.
     """
     task = problem.task
     if initial_state is None:
-        state, sim_generator = episode_start(task, seed)
+        state, sim_generator = episode_start(problem, seed)
     else:
         state = torch.as_tensor(initial_state, dtype=torch.float64).reshape(1, -1)
         sim_generator = torch.Generator().manual_seed(seed)
     filter_generator = torch.Generator(belief.particles.device).manual_seed(seed + 1)
-    result = EpisodeResult(initial_particles=belief.particles.tolist() if record_particles else None)
+    result = EpisodeResult()
+    if observe_start:
+        observation = initial_observation(problem, state, seed)
+        belief = belief.observe(world_model, problem.null_action, _for_belief(observation[0], belief),
+                                filter_config, generator=filter_generator)
+        result.initial_observation = observation[0].tolist()
+    result.initial_particles = belief.particles.tolist() if record_particles else None
     discount = 1.0
     for t in range(task.max_steps if max_steps is None else max_steps):
         action, info = planner.plan(belief, planning_time_s)
         record, next_state, observation, success = simulate_step(problem, t, state, action, sim_generator)
         if not record.terminal:
-            obs = observation[0].to(belief.particles.device)
-            obs = obs.to(belief.particles.dtype) if obs.is_floating_point() else obs
-            belief = belief.update(world_model, action, obs, filter_config, generator=filter_generator)
+            belief = belief.update(world_model, action, _for_belief(observation[0], belief), filter_config,
+                                   generator=filter_generator)
         record.planner_info = {k: v for k, v in info.items() if isinstance(v, (int, float, bool, str))}
         record.belief = {**belief.summary(), **belief.info}
         record.particles = belief.particles.tolist() if record_particles else None
@@ -149,3 +186,9 @@ def run_episode(
         if record.terminal:
             break
     return result
+
+
+def _for_belief(observation: torch.Tensor, belief: ParticleBelief) -> torch.Tensor:
+    """A simulator's observation on the belief's device, float ones in the belief's dtype."""
+    observation = observation.to(belief.particles.device)
+    return observation.to(belief.particles.dtype) if observation.is_floating_point() else observation

@@ -7,7 +7,9 @@
    ``resample_threshold * N``, then optionally roughen (Gordon et al. 1993): add Gaussian
    jitter of std ``roughening * E_j * N^(-1/S)`` to dimension j, E_j the particles' range in
    that dimension. Roughening keeps duplicate particles of deterministic models apart, which
-   guards against impoverishment (all particles copies of a few, possibly wrong, ones).
+   guards against impoverishment (all particles copies of a few, possibly wrong, ones). Only
+   ``continuous`` and ``angle`` dimensions are jittered (``voila.problems.STATE_KINDS``);
+   ``static`` and ``categorical`` ones keep their values, and angles are wrapped into [-pi, pi).
 
 Recovery: if after reweighting no particle has a finite weight (every log-likelihood is -inf or
 NaN: the observation is impossible under every particle), the filter keeps the predicted
@@ -39,10 +41,12 @@ class ParticleBelief:
     """A belief as N weighted particles: ``particles [N, S]``, ``log_weights [N]`` (normalised).
 
     ``info`` holds what the last update did: ``ess`` (before resampling), ``resampled``,
-    ``recovered``, ``max_log_likelihood``.
+    ``recovered``, ``max_log_likelihood``. ``state_kinds`` (one of ``voila.problems.STATE_KINDS``
+    per dimension, default all ``continuous``) says which dimensions the roughening jitters.
     """
 
-    def __init__(self, particles: torch.Tensor, log_weights: torch.Tensor | None = None, info: dict | None = None):
+    def __init__(self, particles: torch.Tensor, log_weights: torch.Tensor | None = None, info: dict | None = None,
+                 state_kinds: tuple[str, ...] | None = None):
         if not isinstance(particles, torch.Tensor) or particles.ndim != 2:
             shape = list(particles.shape) if isinstance(particles, torch.Tensor) else type(particles).__name__
             raise ValueError(f"particles must be a float tensor of shape [N, S], got {shape}")
@@ -65,9 +69,12 @@ class ParticleBelief:
             if not bool(torch.isfinite(total)):
                 raise ValueError("every log-weight is -inf: at least one particle needs a positive weight")
             log_weights = log_weights - total
+        if state_kinds is not None and len(state_kinds) != particles.shape[1]:
+            raise ValueError(f"state_kinds has {len(state_kinds)} entries for {particles.shape[1]} state dimensions")
         self.particles = particles
         self.log_weights = log_weights
         self.info = dict(info or {})
+        self.state_kinds = tuple(state_kinds) if state_kinds is not None else None
 
     @property
     def num_particles(self) -> int:
@@ -105,7 +112,7 @@ class ParticleBelief:
         return self.particles[systematic_resample(self.log_weights, n, generator)]
 
     def to(self, device: torch.device | str) -> ParticleBelief:
-        return ParticleBelief(self.particles.to(device), self.log_weights.to(device), self.info)
+        return ParticleBelief(self.particles.to(device), self.log_weights.to(device), self.info, self.state_kinds)
 
     def update(
         self,
@@ -119,9 +126,34 @@ class ParticleBelief:
 
         ``observation`` is one observation ``[*obs_shape]`` (or ``[1, *obs_shape]``).
         """
-        n = self.num_particles
+        self._check_action(world_model, action)
+        actions = torch.full((self.num_particles,), int(action), dtype=torch.long, device=self.particles.device)
+        predicted = world_model.sample_next_states(self.particles, actions, generator=generator)
+        return self._correct(world_model, predicted, actions, observation, config, generator)
+
+    def observe(
+        self,
+        world_model: WorldModel,
+        action: int,
+        observation: torch.Tensor,
+        config: FilterConfig = FilterConfig(),
+        generator: torch.Generator | None = None,
+    ) -> ParticleBelief:
+        """Reweight (and resample) by an observation of the current states, without a
+        transition: the update by o_0, the reading the simulator's reset takes with ``action``
+        (its null action). Same arguments and result as :meth:`update`."""
+        self._check_action(world_model, action)
+        actions = torch.full((self.num_particles,), int(action), dtype=torch.long, device=self.particles.device)
+        return self._correct(world_model, self.particles, actions, observation, config, generator)
+
+    @staticmethod
+    def _check_action(world_model: WorldModel, action: int) -> None:
         if not 0 <= int(action) < world_model.num_actions:
             raise ValueError(f"action {action} is outside the valid range 0..{world_model.num_actions - 1}")
+
+    def _correct(self, world_model, predicted, actions, observation, config, generator) -> ParticleBelief:
+        """Reweight ``predicted [N, S]`` by ``observation`` and resample (steps 2 and 3)."""
+        n = self.num_particles
         if config.lam <= 0:
             raise ValueError(f"lambda must be > 0, got {config.lam}")
         obs_shape = tuple(world_model.obs_shape)
@@ -130,11 +162,13 @@ class ParticleBelief:
         if tuple(observation.shape) == obs_shape:
             observation = observation[None]
         check_observations(observation, obs_shape, 1, "observation")
-        actions = torch.full((n,), int(action), dtype=torch.long, device=self.particles.device)
-        predicted = world_model.sample_next_states(self.particles, actions, generator=generator)
         observations = observation.to(self.particles.device).expand(n, *obs_shape)
         log_lik = world_model.log_likelihood(predicted, actions, observations).to(self.log_weights.dtype)
         log_lik = torch.nan_to_num(log_lik, nan=-math.inf, posinf=torch.finfo(log_lik.dtype).max, neginf=-math.inf)
+        max_log_likelihood = float(log_lik.max())
+        finite = torch.isfinite(log_lik)
+        if bool(finite.any()):  # weights are shift-invariant: centring keeps large log-likelihoods exact
+            log_lik = log_lik - log_lik[finite].max()
         log_weights = self.log_weights + log_lik / config.lam
         total = torch.logsumexp(log_weights, dim=0)
         recovered = not bool(torch.isfinite(total))
@@ -144,13 +178,32 @@ class ParticleBelief:
         if resampled:
             predicted = predicted[systematic_resample(log_weights, n, generator)]
             if config.roughening > 0:
-                spread = predicted.amax(dim=0) - predicted.amin(dim=0)
-                scale = config.roughening * spread * n ** (-1.0 / predicted.shape[1])
-                noise = torch.randn(predicted.shape, generator=generator, dtype=predicted.dtype, device=predicted.device)
-                predicted = predicted + scale * noise
+                predicted = roughen(predicted, config.roughening, self.state_kinds, generator)
             log_weights = torch.full_like(log_weights, -math.log(n))
-        info = {"ess": ess, "resampled": resampled, "recovered": recovered, "max_log_likelihood": float(log_lik.max())}
-        return ParticleBelief(predicted, log_weights, info)
+        info = {"ess": ess, "resampled": resampled, "recovered": recovered, "max_log_likelihood": max_log_likelihood}
+        return ParticleBelief(predicted, log_weights, info, self.state_kinds)
+
+
+def roughen(particles: torch.Tensor, k: float, state_kinds: tuple[str, ...] | None = None,
+            generator: torch.Generator | None = None) -> torch.Tensor:
+    """``particles [N, S]`` plus N(0, (k E_j N^(-1/S))^2) in every jittered dimension j (E_j the
+    particles' range there; see the module docstring): ``-> [N, S]``."""
+    n, dims = particles.shape
+    spread = particles.amax(dim=0) - particles.amin(dim=0)
+    kinds = state_kinds or ("continuous",) * dims
+    jittered = torch.tensor([kind in ("continuous", "angle") for kind in kinds], device=particles.device)
+    scale = k * spread * jittered.to(particles.dtype) * n ** (-1.0 / max(int(jittered.sum()), 1))
+    noise = torch.randn(particles.shape, generator=generator, dtype=particles.dtype, device=particles.device)
+    out = particles + scale * noise
+    angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
+    if angles:
+        out[:, angles] = wrap_angle(out[:, angles])
+    return out
+
+
+def wrap_angle(theta: torch.Tensor) -> torch.Tensor:
+    """Angles in radians wrapped into [-pi, pi): any shape."""
+    return torch.remainder(theta + math.pi, 2 * math.pi) - math.pi
 
 
 def systematic_resample(log_weights: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -1,67 +1,218 @@
-"""The problem registry: ``voila.make(name)`` and ``voila.problems()``.
+"""Problems as plug-ins: one :class:`ProblemSpec` per problem, registered once, read by every layer.
 
-A :class:`Problem` bundles a simulator's :class:`~voila.pomdp.Task` with its true
-:class:`~voila.pomdp.WorldModel` and the id of its Gymnasium environment.
+A problem's file (``voila/envs/NAME.py``) builds its :class:`ProblemSpec`; :data:`REGISTRY` maps
+the problem's name to that spec, and :func:`register` adds one at run time (a user's simulator,
+the tests' toy problem). Collection, training, assess, bench, evaluate, experiment, the
+Gymnasium registration, plots and the demo take a spec (through :func:`make` or :func:`spec`)
+and never name a problem.
+
+``make(name, split=..., **task_options)`` gives a :class:`Problem`: the task, the simulator the
+robot lives in (the split's world variant, e.g. a "reality" world), the reference model the
+agent is given as "true" (always the spec's ``reference_world``, never the reality variant),
+and the split's distribution of true start states (the agent's b_0 is the task's, whatever the
+split).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+import importlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
 from voila.belief import ParticleBelief
 from voila.pomdp import Task, WorldModel
 
+STATE_KINDS = ("continuous", "angle", "static", "categorical")
+"""What a state dimension is, as learned models and the filter treat it:
+
+- ``continuous``: learned as s' = s + f_T(...); jittered by the filter's roughening;
+- ``angle``: radians, a continuous dimension wrapped into [-pi, pi) after every change;
+- ``static``: constant within an episode (wall, box, asset positions): copied by learned
+  transition models, never jittered;
+- ``categorical``: integer-valued (a mode, a floor id): learned f_T's output rounded, never jittered.
+"""
+OBS_DTYPES = ("float32", "uint8")  # vector readings; uint8 images laid out [C, H, W]
+
+
+@dataclass(frozen=True)
+class Split:
+    """A named part of a problem: the world the robot lives in and where its episodes start."""
+
+    description: str  # what the split is, for tables and logs
+    world: str = "default"  # the world variant the robot lives in (a key of ProblemSpec.world_variants)
+    start_options: Mapping[str, Any] = field(default_factory=dict)  # options of ProblemSpec.sample_start
+    episodes: int | None = None  # test runs of this split in `voila experiment` (None: the experiment's count)
+
+
+@dataclass(frozen=True)
+class ProblemSpec:
+    """Everything that differs between problems; see the module docstring.
+
+    ``make_world(**world_options) -> WorldModel`` builds the simulator's true model,
+    ``make_task(**task_options) -> Task`` the task; ``sample_start(task, n, generator, device,
+    **start_options) -> [n, S]`` draws a split's true start states (None: the task's b_0).
+    """
+
+    name: str  # registry name, e.g. "my-problem"
+    env_id: str  # Gymnasium id of the simulator
+    make_world: Callable[..., WorldModel]  # world options -> the simulator's true WorldModel
+    make_task: Callable[..., Task]  # task options -> the Task
+    state_kinds: tuple[str, ...]  # one of STATE_KINDS per state dimension, in the state vector's order
+    null_action: int  # the action with which reset's observation o_0 is taken
+    action_names: tuple[str, ...] = ()  # a short name per action, for tables (empty: the ids)
+    obs_dtype: str = "float32"  # "float32" (vector readings) or "uint8" (images [C, H, W])
+    world_variants: Mapping[str, Mapping[str, Any]] = field(default_factory=lambda: {"default": {}})  # name -> world options
+    reference_world: str = "default"  # the variant whose true model the agent is given ("true" model)
+    sample_start: Callable[..., torch.Tensor] | None = None  # a split's true start states; None: b_0
+    splits: Mapping[str, Split] = field(default_factory=lambda: {"default": Split("b_0, in the world")})
+    data_split: str = "default"  # the split offline data is collected in
+    eval_splits: tuple[str, ...] = ("default",)  # the splits `voila experiment` evaluates, in table order
+    task_variants: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # name -> task options (same world)
+    collect_envs: int = 256  # parallel random-policy episodes while collecting
+    collect_episode_length: int | None = None  # steps per collected episode (None: the task's max_steps)
+    planner_options: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # planner -> config fields
+    filter_options: Mapping[str, Any] = field(default_factory=dict)  # FilterConfig fields other than lam
+    train_override: Mapping[str, Any] = field(default_factory=dict)  # merged into every training profile
+    assess_radii: tuple[float, ...] = (0.1,)  # distances (state units) of `voila assess`'s neighbour checks
+    paper_columns: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(default_factory=dict)  # split -> column -> row
+    plot_dims: tuple[int, int] = (0, 1)  # the state dimensions drawn as (x, y) in belief figures
+    draw_world: Callable[[Any, Problem], None] | None = None  # draws the world on a matplotlib axis
+    optimum: str | None = None  # "module:function" of an exact bound analysis (`voila optimum`), if any
+    planning_reference: str | None = None  # "module:function" of a pomdp_py port (`voila bench planner`)
+
+    def __post_init__(self):
+        bad = [k for k in self.state_kinds if k not in STATE_KINDS]
+        if bad:
+            raise ValueError(f"{self.name}: unknown state kinds {bad}; known: {', '.join(STATE_KINDS)}")
+        if self.obs_dtype not in OBS_DTYPES:
+            raise ValueError(f"{self.name}: obs_dtype must be one of {OBS_DTYPES}, got {self.obs_dtype!r}")
+        for name, split in self.splits.items():
+            if split.world not in self.world_variants:
+                raise ValueError(f"{self.name}: split {name!r} lives in the unknown world {split.world!r}; "
+                                 f"world variants: {', '.join(self.world_variants)}")
+        for name in (self.data_split, *self.eval_splits):
+            if name not in self.splits:
+                raise ValueError(f"{self.name}: unknown split {name!r}; splits: {', '.join(self.splits)}")
+        if self.reference_world not in self.world_variants:
+            raise ValueError(f"{self.name}: reference_world {self.reference_world!r} is not a world variant")
+
+    def action_name(self, action: int) -> str:
+        """The name of ``action`` (its id where the spec names none)."""
+        return self.action_names[action] if self.action_names else str(action)
+
+    @property
+    def image(self) -> bool:
+        """Whether observations are uint8 images ``[C, H, W]``."""
+        return self.obs_dtype == "uint8"
+
+    def world(self, variant: str = "default") -> WorldModel:
+        """The simulator of world ``variant``."""
+        if variant not in self.world_variants:
+            raise KeyError(f"{self.name} has no world variant {variant!r}; variants: {', '.join(self.world_variants)}")
+        return self.make_world(**self.world_variants[variant])
+
 
 @dataclass(frozen=True)
 class Problem:
-    """A benchmark problem: what to do (``task``) in which world (``world_model``, the true one)."""
+    """One problem, ready to run: its task, the world the robot lives in, the model the agent gets."""
 
-    name: str  # registry name, e.g. "floor-positioning"
+    spec: ProblemSpec  # the problem's description
     task: Task  # initial belief, reward, termination, discount
-    world_model: WorldModel  # the simulator's true T and Z
-    env_id: str  # Gymnasium id of the same simulator
-    null_action: int  # the action whose observation the Gymnasium env returns on reset
+    simulator: WorldModel  # the world the robot lives in (the split's world variant)
+    true_model: WorldModel  # the model the agent is given as "true" (the spec's reference world)
+    split: str  # the split's name (a key of spec.splits)
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def env_id(self) -> str:
+        return self.spec.env_id
+
+    @property
+    def null_action(self) -> int:
+        return self.spec.null_action
+
+    @property
+    def state_kinds(self) -> tuple[str, ...]:
+        return self.spec.state_kinds
 
     def initial_belief(
         self, n: int, generator: torch.Generator | None = None, device: torch.device | str | None = None
     ) -> ParticleBelief:
-        """b_0 as n equally weighted particles drawn from the task's initial distribution."""
+        """The agent's b_0 as n equally weighted particles drawn from the task's initial distribution."""
         if n < 1:
             raise ValueError(f"the initial belief needs at least one particle, got n={n}")
-        return ParticleBelief(self.task.sample_initial_states(n, generator=generator, device=device))
+        states = self.task.sample_initial_states(n, generator=generator, device=device)
+        return ParticleBelief(states, state_kinds=self.state_kinds)
+
+    def sample_start_states(
+        self, n: int, generator: torch.Generator | None = None, device: torch.device | str | None = None
+    ) -> torch.Tensor:
+        """True start states of this split's episodes: ``-> [n, S]`` (the task's b_0 unless the
+        spec's ``sample_start`` says otherwise)."""
+        if self.spec.sample_start is None:
+            return self.task.sample_initial_states(n, generator=generator, device=device)
+        options = self.spec.splits[self.split].start_options
+        return self.spec.sample_start(self.task, n, generator, device, **options)
 
 
-def _floor_positioning(**task_options) -> Problem:
-    from voila.envs import floor_positioning as fp
-
-    return Problem(
-        name="floor-positioning",
-        task=fp.FloorPositioningTask(**task_options),
-        world_model=fp.FloorPositioningWorld(),
-        env_id="voila/FloorPositioning-v0",
-        null_action=fp.STAY,
-    )
+# name -> "module:attribute" of its ProblemSpec (imported on first use)
+REGISTRY: dict[str, str | ProblemSpec] = {"floor-positioning": "voila.envs.floor_positioning:SPEC"}
+DEFAULT_PROBLEM = "floor-positioning"  # the problem of `voila demo` and of the commands' defaults
 
 
-_REGISTRY: dict[str, Callable[..., Problem]] = {"floor-positioning": _floor_positioning}
+def register(problem_spec: ProblemSpec, replace: bool = False) -> None:
+    """Add ``problem_spec`` to the registry (and its Gymnasium id); ``replace`` allows a new
+    spec under a known name."""
+    if problem_spec.name in REGISTRY and not replace:
+        raise ValueError(f"a problem called {problem_spec.name!r} is registered already; pass replace=True")
+    REGISTRY[problem_spec.name] = problem_spec
+    from voila.envs.gym_env import register_env
+
+    register_env(problem_spec)
 
 
 def problems() -> list[str]:
     """The names ``voila.make`` knows."""
-    return sorted(_REGISTRY)
+    return sorted(REGISTRY)
 
 
-def make(name: str, **task_options) -> Problem:
-    """The problem called ``name``; ``task_options`` build a task variant (e.g. other goals).
-
-    Raises ``KeyError`` naming the known problems when ``name`` is unknown.
-    """
-    if name not in _REGISTRY:
+def spec(name: str) -> ProblemSpec:
+    """The :class:`ProblemSpec` called ``name``; unknown names raise ``KeyError`` listing the known ones."""
+    if name not in REGISTRY:
         raise KeyError(f"unknown problem {name!r}; known problems: {', '.join(problems())}")
+    entry = REGISTRY[name]
+    if isinstance(entry, str):
+        entry = load_reference(entry)
+        REGISTRY[name] = entry
+    return entry
+
+
+def load_reference(reference: str) -> Any:
+    """The object a ``"module:attribute"`` string names."""
+    module, _, attribute = reference.partition(":")
+    return getattr(importlib.import_module(module), attribute)
+
+
+def make(name: str, split: str | None = None, world: str | None = None, **task_options) -> Problem:
+    """The problem called ``name`` in ``split`` (default: the spec's first evaluation split);
+    ``world`` overrides the split's world variant; ``task_options`` build a task variant (other
+    goals, rewards). Unknown names, splits, worlds and options raise errors naming the known ones.
+    """
+    problem_spec = spec(name)
+    split = problem_spec.eval_splits[0] if split is None else split
+    if split not in problem_spec.splits:
+        raise KeyError(f"{name} has no split {split!r}; splits: {', '.join(problem_spec.splits)}")
     try:
-        return _REGISTRY[name](**task_options)
+        task = problem_spec.make_task(**task_options)
     except TypeError as error:
         raise TypeError(f"bad task option for {name!r}: {error}") from error
+    variant = world or problem_spec.splits[split].world
+    simulator = problem_spec.world(variant)
+    reference = simulator if variant == problem_spec.reference_world else problem_spec.world(problem_spec.reference_world)
+    return Problem(spec=problem_spec, task=task, simulator=simulator, true_model=reference, split=split)

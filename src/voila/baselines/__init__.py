@@ -16,9 +16,9 @@ closely; matching torchrl to that recipe would have meant re-deriving most of it
 """
 
 from voila.baselines.buffer import EpisodeBuffer
-from voila.baselines.evaluation import AGENTS, RSACPolicy, episode_runner, run_agent_episode
+from voila.baselines.evaluation import AGENTS, RSACPolicy, episode_runner, run_agent_episode, run_env_episode
 from voila.baselines.rsac import Batch, RecurrentActor, RecurrentCritic, RSACAgent, RSACConfig
-from voila.baselines.train import RSACTrainer, first_reaching, read_curve, run_env_episode, write_curve
+from voila.baselines.train import RSACTrainer, first_reaching, read_curve, write_curve
 
 __all__ = [
     "AGENTS",

@@ -5,9 +5,8 @@ does not go through :func:`voila.agent.run_episode` (which hands a planner a
 ``ParticleBelief``). Both loops step the simulator through :func:`voila.agent.simulate_step`:
 the true initial state, every transition and every observation noise come from the same
 ``torch.Generator(seed)`` in the same order, so episode ``seed + i`` of ``voila evaluate`` starts
-from the same state and sees the same noise whichever of a planner or this agent acts. (The
-agent also needs o_0, the reading of the initial state that the Gymnasium ``reset`` returns; it
-is drawn from a separate generator, ``seed + 3``, so that the shared stream stays aligned.)
+from the same state and sees the same noise whichever of a planner or this agent acts. Both
+start from the same o_0 (:func:`voila.agent.initial_observation`).
 The totals are an :class:`~voila.agent.EpisodeResult`, with planning time = policy inference time.
 """
 
@@ -19,9 +18,13 @@ from pathlib import Path
 
 import torch
 
-from voila.agent import EpisodeResult, episode_start, simulate_step
+import gymnasium as gym
+import numpy as np
+
+from voila.agent import EpisodeResult, StepRecord
 from voila.baselines.checkpoint import load_checkpoint
 from voila.baselines.rsac import LSTMState, RecurrentActor, RSACConfig, act
+from voila.envs.gym_env import ProblemEnv
 from voila.problems import Problem
 
 
@@ -29,7 +32,7 @@ class RSACPolicy:
     """A trained actor with its history: ``reset()``, then ``act(o_t) -> a_t`` each step, greedy."""
 
     def __init__(self, actor: RecurrentActor, config: RSACConfig, env: dict, transitions: int):
-        self.actor, self.config, self.env, self.transitions = actor.eval(), config, env, transitions
+        self.actor, self.config, self.env, self.transitions = actor, config, env, transitions
         self._state: LSTMState | None = None
         self._prev_action, self._prev_reward = -1, 0.0
 
@@ -44,7 +47,7 @@ class RSACPolicy:
             actor.load_state_dict({k[len("actor.") :]: v for k, v in tensors.items()})
         except RuntimeError as error:
             raise ValueError(f"the actor weights in {run_dir} do not fit its config: {error}") from error
-        return cls(actor, config, env, header["transitions"])
+        return cls(actor.eval(), config, env, header["transitions"])
 
     def reset(self) -> None:
         self._state, self._prev_action, self._prev_reward = None, -1, 0.0
@@ -59,28 +62,42 @@ class RSACPolicy:
         self._prev_reward = float(reward)
 
 
-def run_agent_episode(problem: Problem, policy: RSACPolicy, seed: int = 0, max_steps: int | None = None) -> EpisodeResult:
-    """One episode of ``problem``'s simulator (true model, float64) with ``policy`` acting on its
-    observations; the simulator's draws match :func:`voila.agent.run_episode` for the same seed."""
-    task, simulator = problem.task, problem.world_model
-    state, sim_generator = episode_start(task, seed)
-    first = torch.Generator().manual_seed(seed + 3)
-    observation = simulator.sample_observations(state, torch.tensor([problem.null_action]), generator=first)
+def run_env_episode(env: gym.Env, policy: RSACPolicy, seed: int, gamma: float, max_steps: int) -> EpisodeResult:
+    """One episode of ``policy`` (``reset``, ``act``, ``observe_reward``) in the Gymnasium ``env``
+    from ``reset(seed=seed)``, at most ``max_steps`` steps, returns discounted by ``gamma``; the
+    true states are read from ``info["state"]`` where the env gives them, ``success`` from the
+    last step's ``info``. Planning time = the policy's inference time."""
+    observation, info = env.reset(seed=seed)
     policy.reset()
-    result = EpisodeResult()
-    discount = 1.0
-    for t in range(task.max_steps if max_steps is None else max_steps):
+    result, discount = EpisodeResult(), 1.0
+    for t in range(max_steps):
         start = time.perf_counter()
-        action = policy.act(observation[0])
+        action = policy.act(torch.as_tensor(observation))
         inference_s = time.perf_counter() - start
-        record, state, observation, success = simulate_step(problem, t, state, action, sim_generator)
-        policy.observe_reward(record.reward)
-        record.planner_info = {"time_s": inference_s}
-        result.append(record, discount, success)
-        discount *= task.discount
-        if record.terminal:
+        state = info.get("state")
+        observation, reward, terminated, truncated, info = env.step(action)
+        policy.observe_reward(float(reward))
+        record = StepRecord(t=t, state=_plain(state), action=action, next_state=_plain(info.get("state")),
+                            observation=np.asarray(observation).tolist(), reward=float(reward),
+                            terminal=bool(terminated), planner_info={"time_s": inference_s})
+        result.append(record, discount, bool(terminated) and bool(info.get("success", False)))
+        discount *= gamma
+        if terminated or truncated:
             break
     return result
+
+
+def _plain(state) -> list[float]:
+    return [] if state is None else np.asarray(state).tolist()
+
+
+def run_agent_episode(problem: Problem, policy: RSACPolicy, seed: int = 0, max_steps: int | None = None) -> EpisodeResult:
+    """One episode of ``problem``'s simulator with ``policy`` acting on its observations, through
+    its Gymnasium env: the same start state, o_0 and noise as :func:`voila.agent.run_episode`
+    with the same seed."""
+    task = problem.task
+    return run_env_episode(ProblemEnv(problem), policy, seed, task.discount,
+                           task.max_steps if max_steps is None else max_steps)
 
 
 # Agents that act on observations rather than beliefs: name -> loader(model_dir) of a policy.

@@ -25,16 +25,11 @@ import torch
 from tqdm import tqdm
 
 from voila.baselines.buffer import EpisodeBuffer
-from voila.baselines.checkpoint import (
-    atomic_write_text,
-    flatten_optimizer,
-    latest_checkpoint,
-    load_checkpoint,
-    save_checkpoint,
-    unflatten_optimizer,
-)
+from voila.baselines.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from voila.baselines.evaluation import RSACPolicy, run_env_episode
 from voila.baselines.rsac import RSACAgent, RSACConfig, act
-from voila.experiments.evaluate import summarize
+from voila.learning.io import flatten_optimizer, unflatten_optimizer, write_text
+from voila.agent import summarize
 
 EVAL_SEED_WORD = 7_919  # evaluation seeds are derived from this, never from the training seed
 
@@ -61,42 +56,6 @@ def derived_seed(*words: int) -> int:
 def eval_seed(i: int) -> int:
     """The reset seed of evaluation episode i (the same for every run and every curve point)."""
     return derived_seed(EVAL_SEED_WORD, i)
-
-
-def run_env_episode(
-    env: gym.Env,
-    actor,
-    seed: int,
-    gamma: float,
-    max_steps: int,
-    deterministic: bool = True,
-    generator: torch.Generator | None = None,
-) -> dict:
-    """One episode of ``actor`` in ``env`` from ``reset(seed=seed)``; per-episode totals as in
-    :meth:`voila.agent.EpisodeResult.totals` (``success`` from the last step's ``info``)."""
-    obs, _ = env.reset(seed=seed)
-    state, prev_action, prev_reward = None, -1, 0.0
-    discounted = undiscounted = inference = 0.0
-    success, steps = False, 0
-    for t in range(max_steps):
-        start = time.perf_counter()
-        action, state = act(actor, torch.as_tensor(obs), prev_action, prev_reward, state, deterministic, generator)
-        inference += time.perf_counter() - start
-        obs, reward, terminated, truncated, info = env.step(action)
-        discounted += gamma**t * float(reward)
-        undiscounted += float(reward)
-        steps = t + 1
-        prev_action, prev_reward = action, float(reward)
-        if terminated or truncated:
-            success = bool(info.get("success", False))
-            break
-    return {
-        "success": success,
-        "discounted_return": discounted,
-        "undiscounted_return": undiscounted,
-        "steps": steps,
-        "planning_time_per_step": inference / max(steps, 1),
-    }
 
 
 @contextmanager
@@ -148,7 +107,10 @@ class RSACTrainer:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
             self.agent = RSACAgent(self.obs_dim, self.num_actions, config)
-        self.buffer = EpisodeBuffer(config.buffer_episodes, max_steps, self.obs_dim)
+        # image pixels stay uint8 in the buffer (float32 only in a sampled batch)
+        self.obs_dtype = np.uint8 if self.env.observation_space.dtype == np.uint8 else np.float32
+        self.buffer = EpisodeBuffer(config.buffer_episodes, max_steps, self.obs_dim,
+                                    torch.uint8 if self.obs_dtype == np.uint8 else torch.float32)
         self.generator = torch.Generator().manual_seed(derived_seed(config.seed, 1))
         self.transitions = self.episodes = self.updates = 0
         self.updates_due = 0.0
@@ -218,7 +180,7 @@ class RSACTrainer:
     # ---------------------------------------------------------------- collection, evaluation
     def _collect_episode(self, uniform: bool) -> int:
         obs, _ = self.env.reset(seed=derived_seed(self.config.seed, 2, self.episodes))
-        observations, actions, rewards, terminated = [np.asarray(obs, dtype=np.float32).reshape(-1)], [], [], []
+        observations, actions, rewards, terminated = [np.asarray(obs, dtype=self.obs_dtype).reshape(-1)], [], [], []
         state, prev_action, prev_reward = None, -1, 0.0
         for _ in range(self.max_steps):
             if uniform:
@@ -228,7 +190,7 @@ class RSACTrainer:
                     self.agent.actor, torch.from_numpy(observations[-1]), prev_action, prev_reward, state, False, self.generator
                 )
             obs, reward, term, trunc, _ = self.env.step(action)
-            observations.append(np.asarray(obs, dtype=np.float32).reshape(-1))
+            observations.append(np.asarray(obs, dtype=self.obs_dtype).reshape(-1))
             actions.append(action)
             rewards.append(float(reward))
             terminated.append(float(term))
@@ -247,8 +209,9 @@ class RSACTrainer:
 
     def evaluate(self) -> dict:
         """Greedy episodes on the fixed evaluation seeds: :func:`~voila.experiments.evaluate.summarize`."""
+        policy = RSACPolicy(self.agent.actor, self.config, {}, self.transitions)
         episodes = [
-            run_env_episode(self.eval_env, self.agent.actor, eval_seed(i), self.config.gamma, self.max_steps)
+            run_env_episode(self.eval_env, policy, eval_seed(i), self.config.gamma, self.max_steps).totals()
             for i in range(self.config.eval_episodes)
         ]
         return summarize(episodes)
@@ -336,7 +299,7 @@ def write_curve(curve: list[dict], run_dir: str | Path, title: str = "") -> tupl
     writer.writeheader()
     writer.writerows(curve)
     csv_path, png_path = run_dir / "curve.csv", run_dir / "curve.png"
-    atomic_write_text(csv_path, buffer.getvalue())
+    write_text(csv_path, buffer.getvalue())
 
     import matplotlib
 

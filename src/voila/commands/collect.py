@@ -2,7 +2,7 @@
 
 import json
 
-from voila.problems import make
+from voila.problems import make, spec
 
 
 def register(subparsers) -> None:
@@ -11,17 +11,19 @@ def register(subparsers) -> None:
     parser.add_argument("--transitions", type=int, default=50_000, help="number of transitions N")
     parser.add_argument("--seed", type=int, default=0, help="seed of the policy, resets and noise")
     parser.add_argument("--out", required=True, help="dataset directory (dataset.safetensors + header.json)")
-    parser.add_argument("--envs", type=int, default=256, help="episodes run in parallel")
-    parser.add_argument("--episode-length", type=int, default=None, help="steps per episode (default: the task's max)")
+    parser.add_argument("--split", default=None, help="the split to collect in (default: the problem's data split)")
+    parser.add_argument("--envs", type=int, default=None, help="episodes run in parallel (default: the problem's)")
+    parser.add_argument("--episode-length", type=int, default=None,
+                        help="steps per episode (default: the problem's, else the task's max)")
     parser.set_defaults(func=run)
 
 
 def run(args) -> None:
-    from voila.learning.data import collect, save_dataset
+    from voila.learning.data import collect_problem, save_dataset
 
-    problem = make(args.problem)
-    data = collect(problem.world_model, problem.task, args.transitions, seed=args.seed, num_envs=args.envs,
-                   episode_length=args.episode_length, problem=problem.name)
+    problem = make(args.problem, split=args.split or spec(args.problem).data_split)
+    data = collect_problem(problem, args.transitions, seed=args.seed, num_envs=args.envs,
+                           episode_length=args.episode_length)
     path = save_dataset(data, args.out)
     print(json.dumps(data.header, indent=2))
     print(f"dataset written to {path}")

@@ -1,6 +1,6 @@
 """``voila envs``: the problems ``voila.make`` knows."""
 
-from voila.problems import make, problems
+from voila.problems import make, problems, spec
 
 
 def register(subparsers) -> None:
@@ -11,5 +11,7 @@ def register(subparsers) -> None:
 def run(args) -> None:
     for name in problems():
         problem = make(name)
-        wm = problem.world_model
-        print(f"{name}\t{problem.env_id}\tstate_dim={wm.state_dim} obs_shape={tuple(wm.obs_shape)} actions={wm.num_actions}")
+        wm = problem.simulator
+        splits = ", ".join(spec(name).splits)
+        print(f"{name}\t{problem.env_id}\tstate_dim={wm.state_dim} obs_shape={tuple(wm.obs_shape)} "
+              f"({problem.spec.obs_dtype}) actions={wm.num_actions} splits: {splits}")

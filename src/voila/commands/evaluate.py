@@ -1,6 +1,8 @@
 """``voila evaluate``: N episodes of a planner, summary JSON and a Markdown table."""
 
+from voila.belief import FilterConfig
 from voila.experiments.evaluate import EvaluationConfig, evaluate, markdown_table
+from voila.options import config_from_args, parse_options
 from voila.baselines import AGENTS
 from voila.planning import PLANNERS, parse_planner_options
 from voila.problems import make
@@ -12,9 +14,11 @@ def add_evaluation_options(parser, episodes: int, planning_time: float, planner:
     parser.add_argument("--planner", default=planner, help=f"planner ({names}; rsac needs --model RUN_DIR)")
     parser.add_argument("--model", default="true", help="'true' (the simulator's model) or a learned model directory")
     parser.add_argument("--episodes", type=int, default=episodes, help="number of test runs")
-    parser.add_argument("--planning-time", type=float, default=planning_time, help="planning seconds per step")
+    parser.add_argument("--planning-time", dest="planning_time_s", type=float, default=planning_time,
+                        help="planning seconds per step")
     parser.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
-    parser.add_argument("--particles", type=int, default=5000, help="particles of the agent's belief")
+    parser.add_argument("--particles", dest="num_particles", type=int, default=5000,
+                        help="particles of the agent's belief")
     parser.add_argument("--lam", type=float, default=1.0, help="lambda: temperature of the filter's weights")
     parser.add_argument("--device", default="cpu", help="torch device of the belief and the planner")
     parser.add_argument("--model-dtype", default="float32", choices=["float32", "bfloat16"],
@@ -25,6 +29,11 @@ def add_evaluation_options(parser, episodes: int, planning_time: float, planner:
                         help="planner processes, one thread each (vopp's root parallelisation; 2 on a 2-core CPU)")
     parser.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
                         help="a field of the planner's config (VOPPConfig, GreedyConfig), e.g. leaf_estimate=min; repeatable")
+    parser.add_argument("--filter-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="a field of the SIR filter's FilterConfig, e.g. roughening=0.1; repeatable")
+    parser.add_argument("--no-observe-start", dest="observe_start", action="store_false",
+                        help="plan the first step from b_0 alone, without the reset's observation o_0")
+    parser.add_argument("--split", default=None, help="the problem's split to run in (default: its first evaluation split)")
 
 
 def apply_threads(args) -> None:
@@ -36,18 +45,11 @@ def apply_threads(args) -> None:
 
 
 def config_from(args) -> EvaluationConfig:
-    return EvaluationConfig(
-        planner=args.planner,
-        model=args.model,
-        episodes=args.episodes,
-        planning_time_s=args.planning_time,
-        seed=args.seed,
-        num_particles=args.particles,
-        lam=args.lam,
-        device=args.device,
-        model_dtype=args.model_dtype,
-        workers=args.workers,
+    """The :class:`EvaluationConfig` of parsed ``args`` (the options above)."""
+    return config_from_args(
+        EvaluationConfig, args,
         planner_options=tuple(parse_planner_options(args.planner, args.planner_option).items()),
+        filter_options=tuple(parse_options(FilterConfig, args.filter_option, "--filter-option", ("lam",)).items()),
     )
 
 
@@ -61,8 +63,9 @@ def register(subparsers) -> None:
 
 def run(args) -> None:
     apply_threads(args)
-    problem = make(args.problem)
+    problem = make(args.problem, split=args.split)
     results = evaluate(problem, config_from(args), json_path=args.json)
-    print(markdown_table(results, title=f"{args.planner} / model {args.model} on {args.problem}"))
+    where = "" if problem.split == "default" else f" ({problem.split})"
+    print(markdown_table(results, title=f"{args.planner} / model {args.model} on {args.problem}{where}"))
     if args.json:
         print(f"summary written to {args.json}")

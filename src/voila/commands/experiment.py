@@ -1,6 +1,9 @@
 """``voila experiment``: collect -> train -> evaluate on a problem, beside the perfect model."""
 
+from voila.belief import FilterConfig
 from voila.commands.evaluate import apply_threads
+from voila.options import config_from_args, parse_options
+from voila.planning import parse_planner_options
 from voila.experiments.pipeline import ExperimentConfig, run_experiment
 
 
@@ -11,22 +14,32 @@ def add_experiment_options(parser, defaults: ExperimentConfig) -> None:
     parser.add_argument("--episodes", type=int, default=defaults.episodes, help="test runs per model")
     parser.add_argument("--variant-episodes", type=int, default=defaults.variant_episodes,
                         help="test runs per model on the task variant (0 skips it)")
-    parser.add_argument("--planning-time", type=float, default=defaults.planning_time_s, help="planning s per step")
+    parser.add_argument("--planning-time", dest="planning_time_s", type=float, default=defaults.planning_time_s,
+                        help="planning s per step")
     parser.add_argument("--seed", type=int, default=defaults.seed, help="seed of data, training and test runs")
     parser.add_argument("--planner", default=defaults.planner, help="planner name")
-    parser.add_argument("--particles", type=int, default=defaults.num_particles, help="belief particles")
+    parser.add_argument("--particles", dest="num_particles", type=int, default=defaults.num_particles,
+                        help="belief particles")
     parser.add_argument("--lam", type=float, default=defaults.lam, help="lambda of the filter")
     parser.add_argument("--device", default=defaults.device, help="torch device")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--workers", type=int, default=defaults.workers,
                         help="planner processes, one thread each (vopp's root parallelisation)")
+    parser.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="a field of the planner's config (VOPPConfig, GreedyConfig); repeatable")
+    parser.add_argument("--filter-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="a field of the SIR filter's FilterConfig, e.g. roughening=0.1; repeatable")
+    parser.add_argument("--train-override", default=defaults.train_override,
+                        help='JSON merged into the training profile, e.g. \'{"likelihood": {"steps": 100}}\'')
 
 
 def config_from(args, problem: str) -> ExperimentConfig:
-    return ExperimentConfig(problem=problem, profile=args.profile, transitions=args.transitions, seed=args.seed,
-                            episodes=args.episodes, variant_episodes=args.variant_episodes,
-                            planning_time_s=args.planning_time, planner=args.planner,
-                            num_particles=args.particles, lam=args.lam, device=args.device, workers=args.workers)
+    """The :class:`ExperimentConfig` of parsed ``args`` (the options above) for ``problem``."""
+    return config_from_args(
+        ExperimentConfig, args, problem=problem,
+        planner_options=tuple(parse_planner_options(args.planner, args.planner_option).items()),
+        filter_options=tuple(parse_options(FilterConfig, args.filter_option, "--filter-option", ("lam",)).items()),
+    )
 
 
 def register(subparsers) -> None:

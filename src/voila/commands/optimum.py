@@ -1,4 +1,5 @@
-"""``voila optimum``: how well any policy can do on FloorPositioning (exact DP bounds, JSON + table)."""
+"""``voila optimum``: how well any policy can do, for problems whose spec names an exact bound
+analysis (``ProblemSpec.optimum``): JSON + table."""
 
 import json
 from pathlib import Path
@@ -6,16 +7,14 @@ from pathlib import Path
 import torch
 
 from voila.agent import episode_start
-from voila.problems import make
-
-ACTION_NAMES = ["SW", "S", "SE", "W", "STAY", "E", "NW", "N", "NE"]
+from voila.problems import load_reference, make, problems, spec
 
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
-        "optimum", help="FloorPositioning: upper bounds on any policy's return (exact DP on a relaxed POMDP)"
+        "optimum", help="upper bounds on any policy's return (exact DP on a relaxed POMDP), where a problem has one"
     )
-    parser.add_argument("problem", help="floor-positioning (the only problem with this analysis)")
+    parser.add_argument("problem", help="a problem whose description names a bound analysis")
     parser.add_argument("--samples", type=int, default=4000, help="initial states drawn from b_0")
     parser.add_argument("--seed", type=int, default=0, help="seed of the b_0 draws")
     parser.add_argument("--episodes", type=int, default=100,
@@ -26,17 +25,18 @@ def register(subparsers) -> None:
 
 
 def run(args) -> None:
-    from voila.experiments.optimum import optimum_report
-
-    if args.problem != "floor-positioning":
-        raise ValueError(f"voila optimum analyses floor-positioning only, got {args.problem!r}")
+    problem = make(args.problem)
+    if problem.spec.optimum is None:
+        analysed = ", ".join(n for n in problems() if spec(n).optimum is not None)
+        raise ValueError(f"{args.problem} has no exact bound analysis; problems with one: {analysed}")
+    optimum_report = load_reference(problem.spec.optimum)
     if args.samples < 2 or args.episodes < 0:
         raise ValueError(f"--samples must be >= 2 and --episodes >= 0, got {args.samples} and {args.episodes}")
-    task = make(args.problem).task
+    task = problem.task
     sets = {"b_0": task.sample_initial_states(args.samples, generator=torch.Generator().manual_seed(args.seed))}
     if args.episodes:
         seeds = range(args.episode_seed, args.episode_seed + args.episodes)
-        sets["test states"] = torch.cat([episode_start(task, seed)[0] for seed in seeds])
+        sets["test states"] = torch.cat([episode_start(problem, seed)[0] for seed in seeds])
     report = {name: optimum_report(task, states.double()) for name, states in sets.items()}
     labels = {"b_0": f"b_0 ({args.samples} draws)"}
     if args.episodes:
@@ -51,7 +51,7 @@ def run(args) -> None:
     for label, key in rows:
         print(f"| {label} | " + " | ".join(f"{r[key]['mean']:.2f} +- {r[key]['se']:.3f}" for r in report.values()) + " |")
     for name, r in report.items():
-        values = ", ".join(f"{ACTION_NAMES[a]} {v:.2f}" for a, v in enumerate(r["per_first_action"]))
+        values = ", ".join(f"{problem.spec.action_name(a)} {v:.2f}" for a, v in enumerate(r["per_first_action"]))
         print(f"{labels[name]}, relaxed value of each blind first action: {values}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -245,3 +245,56 @@ class FloorPositioningTask(Task):
         discounted_n_minus_1 = g ** (n - 1)
         value = self.step_reward * (1 - discounted_n_minus_1) / (1 - g) + discounted_n_minus_1 * self.goal_reward
         return select(terminal, torch.zeros_like(value), value)
+
+
+def draw_world(ax, problem) -> None:
+    """Arena, middle wall, short walls, the task's true goals (green) and false goals (red), in metres."""
+    import matplotlib.patches as patches
+
+    task = problem.task
+    ax.add_patch(patches.Rectangle((0, 0), ARENA_WIDTH, ARENA_HEIGHT, fill=False, lw=2, color="k"))
+    ax.plot([0, ARENA_WIDTH], [MIDDLE_WALL_Y] * 2, color="k", lw=2)
+    for x, lo, hi in SHORT_WALLS:
+        ax.plot([x, x], [lo, hi], color="k", lw=3)
+    radius = GOAL_RADIUS_SQ**0.5
+    for (gx, gy), colour in [*((g, "tab:green") for g in task.true_goals), *((g, "tab:red") for g in task.false_goals)]:
+        ax.add_patch(patches.Circle((gx, gy), radius, color=colour, alpha=0.35))
+    ax.set_xlim(-0.05, ARENA_WIDTH + 0.05)
+    ax.set_ylim(-0.05, ARENA_HEIGHT + 0.05)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)", fontsize=7)
+    ax.set_ylabel("y (m)", fontsize=7)
+    ax.tick_params(labelsize=6)
+
+
+def _spec():
+    from voila.problems import ProblemSpec
+
+    return ProblemSpec(
+        name="floor-positioning",
+        env_id="voila/FloorPositioning-v0",
+        make_world=FloorPositioningWorld,
+        make_task=FloorPositioningTask,
+        state_kinds=("continuous", "continuous"),
+        null_action=STAY,
+        action_names=("SW", "S", "SE", "W", "STAY", "E", "NW", "N", "NE"),
+        task_variants={"swapped goals": {"true_goals": ((0.0, 0.25), (2.0, 0.75)),
+                                         "false_goals": ((2.0, 0.25), (0.0, 0.75))}},
+        collect_envs=50,  # 50 random walks of 1,000 steps: long ones reach the arena's edges
+        collect_episode_length=1000,
+        assess_radii=(0.025, 0.05),  # half a step, one step
+        paper_columns={"default": {  # the paper's table 1 (100 test runs)
+            "paper VOiLA": {"success_rate": 1.00, "return": "57.7 +- 2.2", "transitions": "50K",
+                            "collection_time_s": 1.9, "training_time_s": 2207, "planning_time_s": 1.0},
+            "paper recurrent SAC": {"success_rate": 1.00, "return": "63.8 +- 1.0", "transitions": "2.6M",
+                                    "collection_time_s": 84.2, "training_time_s": 2348, "planning_time_s": 0.01},
+            "paper VTS": {"success_rate": 0.91, "return": "34.9 +- 13.7", "transitions": "32M",
+                          "collection_time_s": 494.1, "training_time_s": 3724, "planning_time_s": 1.0},
+        }},
+        draw_world=draw_world,
+        optimum="voila.experiments.optimum:optimum_report",
+        planning_reference="voila.envs.floor_positioning_pomdp_py:pomdp_py_model",
+    )
+
+
+SPEC = _spec()

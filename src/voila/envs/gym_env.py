@@ -1,4 +1,4 @@
-"""Any :class:`~voila.problems.Problem` as a Gymnasium environment, stepped with its true model."""
+"""Any registered problem as a Gymnasium environment, stepped with its simulator."""
 
 from __future__ import annotations
 
@@ -6,68 +6,74 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from voila.problems import make
+from voila.agent import episode_start, initial_observation, simulate_step
+from voila.problems import Problem, ProblemSpec, make, problems, spec
 
 
 class ProblemEnv(gym.Env):
     """One episode of a problem's simulator, one step at a time (B = 1).
 
-    ``reset`` returns an observation of the initial state taken with the problem's null action
-    (STAY on FloorPositioning); ``step`` returns the observation of the state after the move.
-    ``terminated`` is the task's termination, ``truncated`` the step limit; ``info["state"]`` is
-    the true state (for data collection and evaluation, never for the agent).
+    ``reset(seed=k)`` starts episode k exactly as ``voila evaluate`` does (the same true start
+    state, o_0 and simulator noise: :func:`voila.agent.episode_start`,
+    :func:`~voila.agent.initial_observation`, :func:`~voila.agent.simulate_step`), so an agent
+    acting through this env and a planner see the same episode for the same seed; without a seed
+    one is drawn from the env's ``np_random``. ``step`` returns the observation of the state after
+    the move. ``terminated`` is the task's termination, ``truncated`` the step limit;
+    ``info["state"]`` is the true state (for data collection and evaluation, never for the
+    agent). Observations are float32 vectors or uint8 images ``[C, H, W]``, as the spec says.
+    ``problem`` is a registered name or a :class:`~voila.problems.Problem`.
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(self, problem: str = "floor-positioning", **task_options):
-        self.problem = make(problem, **task_options)
-        wm = self.problem.world_model
+    def __init__(self, problem: str | Problem, split: str | None = None, world: str | None = None, **task_options):
+        self.problem = problem if isinstance(problem, Problem) else make(problem, split=split, world=world,
+                                                                         **task_options)
+        wm = self.problem.simulator
         self.action_space = gym.spaces.Discrete(wm.num_actions)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=tuple(wm.obs_shape), dtype=np.float32)
-        self._generator = torch.Generator()
+        if self.problem.spec.image:
+            self.observation_space = gym.spaces.Box(0, 255, shape=tuple(wm.obs_shape), dtype=np.uint8)
+        else:
+            self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=tuple(wm.obs_shape), dtype=np.float32)
+        self._generator: torch.Generator | None = None
         self._state: torch.Tensor | None = None
         self._steps = 0
 
-    def _observe(self, action: int) -> np.ndarray:
-        actions = torch.tensor([action])
-        obs = self.problem.world_model.sample_observations(self._state, actions, generator=self._generator)
-        return obs[0].numpy().astype(np.float32)
+    def _numpy(self, observation: torch.Tensor) -> np.ndarray:
+        return observation[0].numpy().astype(self.observation_space.dtype)
 
     def _info(self) -> dict:
         return {"state": self._state[0].numpy().copy(), "steps": self._steps}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self._generator.manual_seed(int(self.np_random.integers(2**62)))
-        self._state = self.problem.task.sample_initial_states(1, generator=self._generator).double()
+        episode_seed = int(self.np_random.integers(2**31)) if seed is None else int(seed)
+        self._state, self._generator = episode_start(self.problem, episode_seed)
         self._steps = 0
-        return self._observe(self.problem.null_action), self._info()
+        return self._numpy(initial_observation(self.problem, self._state, episode_seed)), self._info()
 
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         if not self.action_space.contains(action):
             raise ValueError(f"action {action!r} is not in {self.action_space}")
-        action = int(action)
-        actions = torch.tensor([action])
-        task = self.problem.task
-        next_state = self.problem.world_model.sample_next_states(self._state, actions, generator=self._generator)
-        reward = float(task.reward(self._state, actions, next_state)[0])
-        terminated = bool(task.is_terminal(next_state)[0])
-        self._state = next_state
+        record, self._state, observation, success = simulate_step(self.problem, self._steps, self._state,
+                                                                  int(action), self._generator)
         self._steps += 1
-        truncated = not terminated and self._steps >= task.max_steps
-        info = self._info()
-        info["success"] = bool(task.is_success(next_state)[0])
-        return self._observe(action), reward, terminated, truncated, info
+        truncated = not record.terminal and self._steps >= self.problem.task.max_steps
+        info = {**self._info(), "success": success}
+        return self._numpy(observation), record.reward, record.terminal, truncated, info
+
+
+def register_env(problem_spec: ProblemSpec) -> None:
+    """Register ``problem_spec``'s Gymnasium id (again if it is registered: a replaced spec)."""
+    gym.register(id=problem_spec.env_id, entry_point="voila.envs.gym_env:ProblemEnv",
+                 kwargs={"problem": problem_spec.name})
 
 
 def register_envs() -> None:
-    """Register the Gymnasium ids of every problem (idempotent)."""
-    if "voila/FloorPositioning-v0" not in gym.registry:
-        gym.register(
-            id="voila/FloorPositioning-v0",
-            entry_point="voila.envs.gym_env:ProblemEnv",
-            kwargs={"problem": "floor-positioning"},
-        )
+    """Register the Gymnasium id of every registered problem (idempotent)."""
+    for name in problems():
+        problem_spec = spec(name)
+        if problem_spec.env_id not in gym.registry:
+            register_env(problem_spec)

@@ -9,9 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
-import os
-import statistics
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
@@ -19,8 +16,10 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from voila.agent import run_episode
+from voila.agent import run_episode, summarize
+from voila.baselines import episode_runner
 from voila.belief import FilterConfig
+from voila.learning.io import write_text
 from voila.planning import make_planner
 from voila.pomdp import WorldModel
 from voila.problems import Problem
@@ -40,15 +39,18 @@ class EvaluationConfig:
     device: str = "cpu"  # where the belief and the planner run
     model_dtype: str = "float32"  # a learned model's network dtype: "float32" or "bfloat16" (AMX / tensor cores)
     workers: int = 1  # planner processes (VOPP's root parallelisation, VOPPConfig.num_workers)
-    planner_options: tuple[tuple[str, object], ...] = ()  # further fields of the planner's config, (key, value) pairs
+    planner_options: tuple[tuple[str, object], ...] = ()  # planner config fields over the problem's defaults, (key, value) pairs
+    filter_options: tuple[tuple[str, object], ...] = ()  # FilterConfig fields over the problem's defaults, (key, value) pairs
+    observe_start: bool = True  # update b_0 by o_0 (the reset's reading) before the first plan
 
 
 def resolve_world_model(problem: Problem, model: str, device: str = "cpu", dtype: str = "float32") -> WorldModel:
-    """``"true"`` -> the problem's true model; otherwise a learned model's directory, its networks in ``dtype``."""
+    """``"true"`` -> the model the problem gives the agent as true (its reference world, never a
+    "reality" variant); otherwise a learned model's directory, its networks in ``dtype``."""
     if model == "true":
         if dtype != "float32":
             raise ValueError(f"the model dtype applies to learned models only; the true model got {dtype!r}")
-        return problem.world_model
+        return problem.true_model
     if not Path(model).is_dir():
         raise FileNotFoundError(f"--model must be 'true' or a trained model's directory; {model!r} is neither")
     from voila.learning import load_world_model
@@ -80,21 +82,6 @@ def planner_options(planner) -> dict | None:
     return {k: v if isinstance(v, plain) else str(v) for k, v in asdict(config).items() if k != "seed"}
 
 
-def summarize(episodes: list[dict]) -> dict:
-    """Success rate, mean and standard error of the discounted return, steps, planning time."""
-    n = len(episodes)
-    returns = [e["discounted_return"] for e in episodes]
-    se = statistics.stdev(returns) / math.sqrt(n) if n > 1 else 0.0
-    return {
-        "episodes": n,
-        "success_rate": sum(e["success"] for e in episodes) / n,
-        "discounted_return_mean": statistics.fmean(returns),
-        "discounted_return_se": se,
-        "steps_mean": statistics.fmean(e["steps"] for e in episodes),
-        "planning_time_per_step_mean": statistics.fmean(e["planning_time_per_step"] for e in episodes),
-    }
-
-
 def markdown_table(summary: dict, title: str = "") -> str:
     """A two-column Markdown table of a summary."""
     rows = [
@@ -111,10 +98,14 @@ def markdown_table(summary: dict, title: str = "") -> str:
     return "\n".join(lines)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def planner_config_options(problem: Problem, config: EvaluationConfig) -> dict:
+    """The planner's config fields: the problem's defaults for this planner, then the run's own."""
+    return {**problem.spec.planner_options.get(config.planner, {}), **dict(config.planner_options)}
+
+
+def filter_config(problem: Problem, config: EvaluationConfig) -> FilterConfig:
+    """The SIR filter's settings: the problem's defaults, then the run's options and lambda."""
+    return FilterConfig(**{**problem.spec.filter_options, **dict(config.filter_options), "lam": config.lam})
 
 
 def evaluate(
@@ -128,8 +119,6 @@ def evaluate(
     """Run ``config.episodes`` episodes; returns ``{**summary, "config": ..., "per_episode": [...]}``."""
     if config.episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {config.episodes}")
-    from voila.baselines import episode_runner  # agents acting on observations, e.g. "rsac"
-
     run_agent = episode_runner(problem, config.planner, config.model)  # None for a belief planner
     if run_agent is not None and config.model_dtype != "float32":
         raise ValueError(f"the model dtype applies to learned world models, not to the {config.planner!r} agent")
@@ -137,13 +126,17 @@ def evaluate(
         raise ValueError(f"workers apply to planners, not to the {config.planner!r} agent")
     if run_agent is None:
         world_model = world_model or resolve_world_model(problem, config.model, config.device, config.model_dtype)
-    header = {"problem": problem.name, **asdict(config), "model_fingerprint": model_fingerprint(config.model)}
+    header = {"problem": problem.name, "split": problem.split, **asdict(config),
+              "model_fingerprint": model_fingerprint(config.model)}
+    options = planner_config_options(problem, config)
+    filter_settings = filter_config(problem, config)
     if run_agent is None:
         probe = make_planner(
             config.planner, problem.task, world_model, seed=config.seed, lam=config.lam, workers=config.workers,
-            options=dict(config.planner_options),
+            options=options,
         )
         header["planner_options"] = planner_options(probe)
+    header = json.loads(json.dumps(header))  # as the log holds it (tuples become lists)
     done: list[dict] = []
     log_path = Path(str(json_path) + ".episodes.jsonl") if json_path else None
     if log_path is not None:
@@ -162,7 +155,7 @@ def evaluate(
         else:
             planner = make_planner(
                 config.planner, problem.task, world_model, seed=seed, lam=config.lam, workers=config.workers,
-                options=dict(config.planner_options),
+                options=options,
             )
             generator = torch.Generator(config.device).manual_seed(seed + 2)
             belief = problem.initial_belief(config.num_particles, generator=generator, device=config.device)
@@ -172,8 +165,9 @@ def evaluate(
                 world_model,
                 belief,
                 planning_time_s=config.planning_time_s,
-                filter_config=FilterConfig(lam=config.lam),
+                filter_config=filter_settings,
                 seed=seed,
+                observe_start=config.observe_start,
             )
         episode = {"index": i, "seed": seed, **result.totals()}
         done.append(episode)
@@ -187,5 +181,5 @@ def evaluate(
     bar.close()
     results = {**summarize(done), "config": header, "per_episode": done}
     if json_path is not None:
-        _atomic_write_text(Path(json_path), json.dumps(results, indent=2))
+        write_text(json_path, json.dumps(results, indent=2))
     return results

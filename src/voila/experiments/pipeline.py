@@ -4,10 +4,12 @@
 
 - ``data/`` the offline dataset (reused when its header matches), ``model/`` the learned model
   (training resumes from its checkpoints);
-- ``eval_learned.json``, ``eval_true.json`` (and ``eval_variant_*.json``): evaluations on fixed
-  seeds, each resuming from its ``.episodes.jsonl`` log;
-- ``results.json``, ``results.csv``, ``results.md``: written only once every evaluation is
-  complete, so a partial evaluation is never reported as complete;
+- ``eval_learned.json``, ``eval_true.json`` per evaluation split (``eval_SPLIT_learned.json``
+  where the problem has named splits) and ``eval_variant_*.json`` per task variant: evaluations
+  on fixed seeds, each resuming from its ``.episodes.jsonl`` log;
+- ``results.json``, ``results.md`` and ``results.csv`` (``results_SPLIT.csv`` per named split):
+  written only once every evaluation is complete, so a partial evaluation is never reported
+  as complete;
 - ``belief_evolution.png`` (one learned-model episode), ``learning_curves.png``.
 """
 
@@ -16,7 +18,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -24,55 +25,35 @@ import torch
 
 from voila.agent import run_episode
 from voila.belief import FilterConfig
-from voila.experiments.evaluate import EvaluationConfig, evaluate
+from voila.experiments.evaluate import EvaluationConfig, evaluate, filter_config, planner_config_options
 from voila.experiments.plots import plot_belief_evolution, plot_learning_curves
+from voila.learning.io import write_text
 from voila.planning import make_planner
-from voila.problems import make
-
-# The paper's table 1 (FloorPositioning, 100 test runs): metric -> (VOiLA, recurrent SAC, VTS).
-PAPER_COLUMNS = {
-    "floor-positioning": {
-        "paper VOiLA": {"success_rate": 1.00, "return": "57.7 +- 2.2", "transitions": "50K",
-                        "collection_time_s": 1.9, "training_time_s": 2207, "planning_time_s": 1.0},
-        "paper recurrent SAC": {"success_rate": 1.00, "return": "63.8 +- 1.0", "transitions": "2.6M",
-                                "collection_time_s": 84.2, "training_time_s": 2348, "planning_time_s": 0.01},
-        "paper VTS": {"success_rate": 0.91, "return": "34.9 +- 13.7", "transitions": "32M",
-                      "collection_time_s": 494.1, "training_time_s": 3724, "planning_time_s": 1.0},
-    }
-}
-
-# Task variants over the same world, to show one learned model serving other tasks unretrained.
-TASK_VARIANTS = {
-    "floor-positioning": (
-        "swapped goals",
-        {"true_goals": ((0.0, 0.25), (2.0, 0.75)), "false_goals": ((2.0, 0.25), (0.0, 0.75))},
-    ),
-}
-
+from voila.problems import DEFAULT_PROBLEM, make, spec
 
 @dataclass(frozen=True)
 class ExperimentConfig:
     """What ``voila experiment`` runs."""
 
-    problem: str = "floor-positioning"  # problem name
+    problem: str = DEFAULT_PROBLEM  # problem name
     profile: str = "fast"  # training profile ("paper" or "fast")
     transitions: int = 50_000  # offline transitions collected with the uniform policy
-    collect_envs: int = 50  # parallel random-policy episodes while collecting
-    collect_episode_length: int = 1000  # steps per collected episode (long ones reach the arena's edges)
     seed: int = 0  # seed of collection and training; test run i uses seed + i
     episodes: int = 100  # test runs per model
-    variant_episodes: int = 20  # test runs per model on the task variant (0: skip)
+    variant_episodes: int = 20  # test runs per model on each of the problem's task variants (0: skip)
     planning_time_s: float = 1.0  # planning budget per step
     planner: str = "vopp"  # planner name
     num_particles: int = 5000  # particles of the agent's belief
     lam: float = 1.0  # lambda of the SIR filter (and of the planner's branch weights)
     device: str = "cpu"  # where the models, belief and planner run
     workers: int = 1  # planner processes (VOPP's root parallelisation, VOPPConfig.num_workers)
+    planner_options: tuple[tuple[str, object], ...] = ()  # planner config fields over the problem's defaults
+    filter_options: tuple[tuple[str, object], ...] = ()  # FilterConfig fields over the problem's defaults
     train_override: str = ""  # JSON merged into the training profile, e.g. '{"likelihood": {"steps": 100}}'
 
 
 def _dataset(cfg: ExperimentConfig, directory: Path):
-    from voila.learning import collect, load_dataset, save_dataset
+    from voila.learning import collect_problem, load_dataset, save_dataset
 
     try:
         data = load_dataset(directory)
@@ -86,23 +67,26 @@ def _dataset(cfg: ExperimentConfig, directory: Path):
             return data
         raise ValueError(f"{directory} holds another dataset ({header.get('problem')}, "
                          f"{header.get('num_transitions')} transitions, seed {header.get('seed')}); use a new --out")
-    problem = make(cfg.problem)
-    data = collect(problem.world_model, problem.task, cfg.transitions, seed=cfg.seed, num_envs=cfg.collect_envs,
-                   episode_length=cfg.collect_episode_length, problem=cfg.problem)
+    problem = make(cfg.problem, split=spec(cfg.problem).data_split)
+    data = collect_problem(problem, cfg.transitions, seed=cfg.seed)
     save_dataset(data, directory)
     print(f"data: {cfg.transitions} transitions in {data.header['collection_time_s']:.2f} s -> {directory}")
     return data
 
 
-def _evaluation(cfg: ExperimentConfig, problem, model: str, path: Path, episodes: int, world_model=None) -> dict:
+def evaluation(cfg: ExperimentConfig, problem, model: str, path: Path, episodes: int, world_model=None) -> dict:
+    """``episodes`` test runs of ``cfg``'s planner on ``problem`` with ``model`` ("true" or a
+    directory; ``world_model`` if already loaded), resumed from and logged beside ``path``."""
     config = EvaluationConfig(planner=cfg.planner, model=model, episodes=episodes, planning_time_s=cfg.planning_time_s,
                               seed=cfg.seed, num_particles=cfg.num_particles, lam=cfg.lam, device=cfg.device,
-                              workers=cfg.workers)
+                              workers=cfg.workers, planner_options=cfg.planner_options,
+                              filter_options=cfg.filter_options)
     # evaluate() resumes from the episode log when config and model fingerprint match
     return evaluate(problem, config, json_path=path, world_model=world_model)
 
 
-def _column(summary: dict, transitions, collection_time_s, training_time_s) -> dict:
+def column(summary: dict, transitions, collection_time_s, training_time_s) -> dict:
+    """A results-table column (``ROWS``' keys) of an evaluation ``summary`` and its model's data costs."""
     return {
         "success_rate": summary["success_rate"],
         "return": f"{summary['discounted_return_mean']:.1f} +- {summary['discounted_return_se']:.1f}",
@@ -137,69 +121,82 @@ def tables(columns: dict[str, dict]) -> tuple[str, str]:
     return "\n".join(md), buffer.getvalue()
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def _eval_name(split: str, kind: str) -> str:
+    """``eval_KIND.json`` for a problem's only, unnamed split, else ``eval_SPLIT_KIND.json``."""
+    return f"eval_{kind}.json" if split == "default" else f"eval_{split}_{kind}.json"
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | Path) -> dict:
-    """collect -> train -> evaluate learned and true models (and a task variant); see module doc."""
-    from voila.learning import PROFILES, load_world_model, train_world_model
+    """collect -> train -> evaluate learned and true models per evaluation split (and on each
+    task variant); see the module doc."""
+    from voila.learning import load_world_model, train_world_model
+    from voila.learning.config import profile_config
 
     out = Path(out)
+    problem_spec = spec(cfg.problem)
+    profile_config(cfg.profile, cfg.seed)  # an unknown profile fails before anything is written
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.profile not in PROFILES:
-        raise KeyError(f"unknown profile {cfg.profile!r}; known profiles: {', '.join(sorted(PROFILES))}")
-    problem = make(cfg.problem)
     data = _dataset(cfg, out / "data")
     model_dir = out / "model"
-    train_cfg = PROFILES[cfg.profile].replace(seed=cfg.seed)
-    if cfg.train_override:
-        train_cfg = train_cfg.override(json.loads(cfg.train_override)).replace(profile=f"{cfg.profile}+override")
+    train_cfg = profile_config(cfg.profile, cfg.seed, problem_spec.train_override, cfg.train_override)
     training = train_world_model(data, model_dir, train_cfg, data_dir=str(out / "data"))
     learned = load_world_model(model_dir, device=cfg.device)
     transitions = f"{cfg.transitions / 1000:g}K"
     collection_time = data.header["collection_time_s"]
     training_time = training["total_train_time_s"]
 
-    evaluations = {
-        "learned": _evaluation(cfg, problem, str(model_dir), out / "eval_learned.json", cfg.episodes, learned),
-        "true_model": _evaluation(cfg, problem, "true", out / "eval_true.json", cfg.episodes),
-    }
-    columns = {
-        f"VOiLA ({cfg.profile}, learned)": _column(evaluations["learned"], transitions, collection_time, training_time),
-        "same planner, true model": _column(evaluations["true_model"], "-", None, None),
-        **PAPER_COLUMNS.get(cfg.problem, {}),
-    }
-    variant_md = ""
-    if cfg.variant_episodes > 0 and cfg.problem in TASK_VARIANTS:
-        variant_name, options = TASK_VARIANTS[cfg.problem]
-        variant = make(cfg.problem, **options)
-        evaluations["variant"] = {
-            "name": variant_name,
-            "options": options,
-            "learned": _evaluation(cfg, variant, str(model_dir), out / "eval_variant_learned.json", cfg.variant_episodes, learned),
-            "true_model": _evaluation(cfg, variant, "true", out / "eval_variant_true.json", cfg.variant_episodes),
+    evaluations, sections = {}, []
+    for split in problem_spec.eval_splits:
+        problem = make(cfg.problem, split=split)
+        episodes = problem_spec.splits[split].episodes or cfg.episodes
+        evaluations[split] = {
+            "learned": evaluation(cfg, problem, str(model_dir), out / _eval_name(split, "learned"), episodes, learned),
+            "true_model": evaluation(cfg, problem, "true", out / _eval_name(split, "true"), episodes),
         }
-        variant_md, _ = tables({
-            "learned model (not retrained)": _column(evaluations["variant"]["learned"], transitions, None, None),
-            "true model": _column(evaluations["variant"]["true_model"], "-", None, None),
-        })
-        variant_md = f"\n\nTask variant ({variant_name}: {options}):\n\n" + variant_md
+        columns = {
+            f"VOiLA ({cfg.profile}, learned)": column(evaluations[split]["learned"], transitions, collection_time,
+                                                       training_time),
+            "same planner, true model": column(evaluations[split]["true_model"], "-", None, None),
+            **problem_spec.paper_columns.get(split, {}),
+        }
+        md, csv_text = tables(columns)
+        heading = "" if split == "default" else f"Split {split} ({problem_spec.splits[split].description}), "
+        sections.append((split, f"{heading}{episodes} test runs, {cfg.planning_time_s} s planning per step\n\n{md}",
+                         csv_text))
+    first = make(cfg.problem, split=problem_spec.eval_splits[0])
+    variants = {}
+    if cfg.variant_episodes > 0:
+        for variant_name, options in problem_spec.task_variants.items():
+            variant = make(cfg.problem, split=first.split, **options)
+            slug = variant_name.replace(" ", "_")
+            result = {
+                "learned": evaluation(cfg, variant, str(model_dir), out / f"eval_variant_{slug}_learned.json",
+                                       cfg.variant_episodes, learned),
+                "true_model": evaluation(cfg, variant, "true", out / f"eval_variant_{slug}_true.json",
+                                          cfg.variant_episodes),
+            }
+            variants[variant_name] = {"options": options, **result}
+            md, _ = tables({
+                "learned model (not retrained)": column(result["learned"], transitions, None, None),
+                "true model": column(result["true_model"], "-", None, None),
+            })
+            sections.append((f"variant {variant_name}", f"Task variant ({variant_name}: {options}), "
+                             f"{cfg.variant_episodes} test runs\n\n{md}", None))
 
     # figures: one learned-model episode with its particles, and the training losses
-    planner = make_planner(cfg.planner, problem.task, learned, seed=cfg.seed, lam=cfg.lam, workers=cfg.workers)
-    belief = problem.initial_belief(cfg.num_particles, generator=torch.Generator(cfg.device).manual_seed(cfg.seed + 2),
-                                    device=cfg.device)
-    episode = run_episode(problem, planner, learned, belief, planning_time_s=cfg.planning_time_s,
-                          filter_config=FilterConfig(lam=cfg.lam), seed=cfg.seed, record_particles=True)
-    plot_belief_evolution(problem, episode, out / "belief_evolution.png",
+    figure_config = EvaluationConfig(planner=cfg.planner, lam=cfg.lam, planner_options=cfg.planner_options,
+                                     filter_options=cfg.filter_options)
+    planner = make_planner(cfg.planner, first.task, learned, seed=cfg.seed, lam=cfg.lam, workers=cfg.workers,
+                           options=planner_config_options(first, figure_config))
+    belief = first.initial_belief(cfg.num_particles, generator=torch.Generator(cfg.device).manual_seed(cfg.seed + 2),
+                                  device=cfg.device)
+    episode = run_episode(first, planner, learned, belief, planning_time_s=cfg.planning_time_s,
+                          filter_config=filter_config(first, figure_config), seed=cfg.seed, record_particles=True)
+    plot_belief_evolution(first, episode, out / "belief_evolution.png",
                           title=f"{cfg.problem}, learned model ({cfg.profile}), test run 0")
     plot_learning_curves(model_dir, out / "learning_curves.png")
 
-    md, csv_text = tables(columns)
-    md = f"{cfg.problem}: {cfg.episodes} test runs, {cfg.planning_time_s} s planning per step\n\n{md}{variant_md}\n"
+    md = f"{cfg.problem}\n\n" + "\n\n".join(text for _, text, _ in sections) + "\n"
     strip = lambda e: {k: v for k, v in e.items() if k != "per_episode"}  # noqa: E731
     results = {
         "config": asdict(cfg),
@@ -207,15 +204,17 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path) -> dict:
         "collection_time_s": collection_time,
         "training_time_s": training_time,
         "training": training,
-        "learned": strip(evaluations["learned"]),
-        "true_model": strip(evaluations["true_model"]),
-        "return_ratio_learned_vs_true": (evaluations["learned"]["discounted_return_mean"]
-                                         / evaluations["true_model"]["discounted_return_mean"]),
+        "splits": {split: {kind: strip(e) for kind, e in ev.items()} for split, ev in evaluations.items()},
+        "return_ratio_learned_vs_true": {
+            split: ev["learned"]["discounted_return_mean"] / ev["true_model"]["discounted_return_mean"]
+            for split, ev in evaluations.items()},
     }
-    if "variant" in evaluations:
-        v = evaluations["variant"]
-        results["variant"] = {"name": v["name"], "learned": strip(v["learned"]), "true_model": strip(v["true_model"])}
-    _atomic_write(out / "results.md", md)
-    _atomic_write(out / "results.csv", csv_text)
-    _atomic_write(out / "results.json", json.dumps(results, indent=2))
+    if variants:
+        results["variants"] = {name: {"options": v["options"], "learned": strip(v["learned"]),
+                                      "true_model": strip(v["true_model"])} for name, v in variants.items()}
+    write_text(out / "results.md", md)
+    for split, _, csv_text in sections:
+        if csv_text is not None:  # one table per evaluation split: results.csv, results_SPLIT.csv
+            write_text(out / ("results.csv" if split == "default" else f"results_{split}.csv"), csv_text)
+    write_text(out / "results.json", json.dumps(results, indent=2))
     return {**results, "markdown": md}

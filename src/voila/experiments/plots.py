@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 
 from voila.agent import EpisodeResult
-from voila.envs.render import draw_world
 from voila.problems import Problem
 
 
@@ -33,13 +32,15 @@ def plot_belief_evolution(
     rows = math.ceil(len(frames) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 1.9 * rows), squeeze=False)
     trajectory = np.array([result.steps[0].state] + [s.next_state for s in result.steps]) if result.steps else None
+    i, j = problem.spec.plot_dims
     for ax, (t, particles, state) in zip(axes.flat, frames):
-        draw_world(ax, problem)
+        if problem.spec.draw_world is not None:
+            problem.spec.draw_world(ax, problem)
         p = np.asarray(particles)
-        ax.scatter(p[:, 0], p[:, 1], s=1, alpha=0.3, color="tab:blue", linewidths=0)
+        ax.scatter(p[:, i], p[:, j], s=1, alpha=0.3, color="tab:blue", linewidths=0)
         if trajectory is not None:
-            ax.plot(trajectory[: t + 1, 0], trajectory[: t + 1, 1], color="k", lw=0.8)
-            ax.plot(*trajectory[t, :2], marker="*", color="k", markersize=8)
+            ax.plot(trajectory[: t + 1, i], trajectory[: t + 1, j], color="k", lw=0.8)
+            ax.plot(trajectory[t, i], trajectory[t, j], marker="*", color="k", markersize=8)
         ax.set_title(f"t = {t}", fontsize=9)
     outcome = "success" if result.success else "failure"
     fig.suptitle(title or f"{problem.name}: belief evolution ({outcome}, {result.num_steps} steps, "

@@ -14,7 +14,7 @@ packaged as a :class:`~voila.pomdp.WorldModel` (:mod:`~voila.learning.world_mode
 """
 
 from voila.learning.config import FAST, PAPER, PROFILES, ComponentConfig, TrainConfig
-from voila.learning.data import Dataset, collect, load_dataset, save_dataset
+from voila.learning.data import Dataset, collect, collect_problem, load_dataset, save_dataset
 from voila.learning.io import CorruptFileError
 from voila.learning.training import train_world_model
 from voila.learning.world_model import LearnedWorldModel, load_world_model
@@ -29,6 +29,7 @@ __all__ = [
     "LearnedWorldModel",
     "TrainConfig",
     "collect",
+    "collect_problem",
     "load_dataset",
     "load_world_model",
     "save_dataset",

@@ -20,12 +20,13 @@ from voila.pomdp import unchecked
 def fresh_model(problem_name: str, cfg: TrainConfig = PAPER, dtype: torch.dtype = torch.float32,
                 device: str = "cpu") -> LearnedWorldModel:
     """Untrained networks of ``cfg``'s sizes for a problem (normalisers left at 0 / 1)."""
-    import voila
+    from voila.problems import make
 
-    wm = voila.make(problem_name).world_model
-    image = len(wm.obs_shape) >= 2
+    problem = make(problem_name)
+    wm = problem.true_model
     meta = {"state_dim": wm.state_dim, "obs_shape": list(wm.obs_shape), "num_actions": wm.num_actions,
-            "image": image, "problem": problem_name, "train_config": cfg.to_dict()}
+            "obs_dtype": problem.spec.obs_dtype, "problem": problem_name, "state_kinds": list(problem.state_kinds),
+            "train_config": cfg.to_dict()}
     torch.manual_seed(0)
     comps = {k: v.to(device).eval().requires_grad_(False) for k, v in build_components(meta, cfg).items()}
     if dtype != torch.float32:

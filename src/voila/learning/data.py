@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,8 +83,8 @@ class Dataset:
 
     @property
     def is_image(self) -> bool:
-        """Whether observations are uint8 images (modelled through the autoencoder's latent)."""
-        return self.observations.dtype == torch.uint8
+        """Whether observations are uint8 images (the header's ``obs_dtype``)."""
+        return self.header.get("obs_dtype") == "uint8"
 
     def subset(self, index: torch.Tensor) -> Dataset:
         """The rows ``index`` (a view of the same header)."""
@@ -107,13 +108,18 @@ def collect(
     num_envs: int = 256,
     episode_length: int | None = None,
     problem: str = "custom",
+    start_states: Callable[..., torch.Tensor] | None = None,
+    state_kinds: tuple[str, ...] | None = None,
+    split: str = "default",
 ) -> Dataset:
     """Run a uniform random policy in ``num_envs`` parallel episodes until ``num_transitions`` rows.
 
-    Episodes start from the task's initial distribution (the simulator's reset), end when the
-    task terminates or after ``episode_length`` steps (default ``task.max_steps``), and are
-    immediately restarted in the same slot. The first ``num_transitions`` rows in time order
-    are kept (so the last episodes may be cut short), then ordered by episode.
+    Episodes start from ``start_states(n, generator=...) -> [n, S]`` (default: the task's initial
+    distribution), end when the task terminates or after ``episode_length`` steps (default
+    ``task.max_steps``), and are immediately restarted in the same slot. The first
+    ``num_transitions`` rows in time order are kept (so the last episodes may be cut short), then
+    ordered by episode. ``problem``, ``split`` and ``state_kinds`` (default all continuous) go
+    into the header, for the learned models.
     """
     if num_transitions < 1:
         raise ValueError(f"num_transitions must be at least 1, got {num_transitions}")
@@ -126,7 +132,11 @@ def collect(
     num_rounds = math.ceil(num_transitions / num_envs)
     n = num_rounds * num_envs
     S = world_model.state_dim
-    states = task.sample_initial_states(num_envs, generator=g).to(torch.float64)
+    start_states = start_states or task.sample_initial_states
+    state_kinds = tuple(state_kinds or ("continuous",) * S)
+    if len(state_kinds) != S:
+        raise ValueError(f"state_kinds has {len(state_kinds)} entries for {S} state dimensions")
+    states = start_states(num_envs, generator=g).to(torch.float64)
     episode = torch.arange(num_envs)
     step = torch.zeros(num_envs, dtype=torch.int64)
     next_episode = num_envs
@@ -149,7 +159,7 @@ def collect(
         ended = terminated | (step >= episode_length)
         k = int(ended.sum())
         if k:
-            fresh = task.sample_initial_states(k, generator=g).to(torch.float64)
+            fresh = start_states(k, generator=g).to(torch.float64)
             states = next_states.clone()
             states[ended] = fresh
             episode = episode.clone()
@@ -176,6 +186,8 @@ def collect(
     )
     data.header = {
         "problem": problem,
+        "split": split,
+        "state_kinds": list(state_kinds),
         "version": DATASET_VERSION,
         "seed": seed,
         "policy": "uniform",
@@ -191,6 +203,17 @@ def collect(
         "state_dtype": "float32",
     }
     return data
+
+
+def collect_problem(problem, num_transitions: int, seed: int = 0, num_envs: int | None = None,
+                    episode_length: int | None = None) -> Dataset:
+    """:func:`collect` in a :class:`~voila.problems.Problem`'s simulator, from its split's start
+    states, with the spec's collection settings unless ``num_envs`` / ``episode_length`` are given."""
+    spec = problem.spec
+    return collect(problem.simulator, problem.task, num_transitions, seed=seed,
+                   num_envs=num_envs or spec.collect_envs,
+                   episode_length=episode_length or spec.collect_episode_length, problem=problem.name,
+                   start_states=problem.sample_start_states, state_kinds=problem.state_kinds, split=problem.split)
 
 
 def save_dataset(data: Dataset, directory: str | Path) -> Path:

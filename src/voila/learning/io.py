@@ -3,7 +3,9 @@
 Never pickle. Every write goes to a temporary file in the destination's directory, is flushed
 to disk, then renamed over the destination with ``os.replace`` (atomic on POSIX), so an
 interrupted write leaves either the old file or none, never a truncated one.
-Every read names the file and what is wrong with it.
+Every read names the file and what is wrong with it. An optimiser's state goes into
+safetensors as flat tensors (:func:`flatten_optimizer`, :func:`unflatten_optimizer`), its param
+groups into JSON.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save
 
-__all__ = ["CorruptFileError", "read_json", "read_tensors", "write_json", "write_tensors"]
+__all__ = ["CorruptFileError", "flatten_optimizer", "read_json", "read_tensors", "unflatten_optimizer", "write_json",
+           "write_tensors", "write_text"]
 
 
 class CorruptFileError(ValueError):
@@ -78,6 +81,11 @@ def write_json(path: str | Path, obj) -> None:
     _atomic_write_bytes(Path(path), (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
 
 
+def write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` (UTF-8) atomically."""
+    _atomic_write_bytes(Path(path), text.encode())
+
+
 def read_json(path: str | Path) -> dict:
     """Read a JSON object; ``FileNotFoundError`` if missing, :class:`CorruptFileError` if not JSON."""
     path = Path(path)
@@ -90,3 +98,26 @@ def read_json(path: str | Path) -> dict:
     if not isinstance(obj, dict):
         raise CorruptFileError(f"{path} should hold a JSON object, got {type(obj).__name__}")
     return obj
+
+
+def flatten_optimizer(optimizer: torch.optim.Optimizer, prefix: str) -> tuple[dict[str, torch.Tensor], list]:
+    """An optimiser's state as flat tensors ``{PREFIX.<param index>.<key>: tensor}`` (non-tensor
+    values as 0-d tensors) plus its param groups (JSON-able)."""
+    state = optimizer.state_dict()
+    tensors = {}
+    for index, entry in state["state"].items():
+        for key, value in entry.items():
+            tensors[f"{prefix}.{index}.{key}"] = value if torch.is_tensor(value) else torch.tensor(value)
+    return tensors, state["param_groups"]
+
+
+def unflatten_optimizer(optimizer: torch.optim.Optimizer, prefix: str, tensors: dict[str, torch.Tensor],
+                        groups: list) -> None:
+    """Load what :func:`flatten_optimizer` gave into ``optimizer`` (moved to its parameters' device
+    by ``Optimizer.load_state_dict``); keys not starting with ``PREFIX.`` are ignored."""
+    state: dict[int, dict] = {}
+    for key, value in tensors.items():
+        if key.startswith(prefix + "."):
+            index, name = key[len(prefix) + 1 :].split(".", 1)
+            state.setdefault(int(index), {})[name] = value
+    optimizer.load_state_dict({"state": state, "param_groups": groups})

@@ -66,3 +66,22 @@ def observation_mean(x, y):
 def log_likelihood(x, y, obs):
     mean = observation_mean(x, y)
     return sum(-0.5 * ((o - m) / 0.01) ** 2 - math.log(0.01 * math.sqrt(2 * math.pi)) for o, m in zip(obs, mean))
+
+
+def check_parity(problem, seed: int = 0) -> None:
+    """The conformance suite's check: the batched true model and task against this scalar
+    reference on random states of the arena and every action (next state, reward, termination,
+    observation mean and log-likelihood)."""
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    states = torch.rand(200, 2, generator=g, dtype=torch.float64) * torch.tensor([2.0, 1.0], dtype=torch.float64)
+    all_states, actions = states.repeat_interleave(9, 0), torch.arange(9).repeat(200)
+    nxt = problem.true_model.sample_next_states(all_states, actions)
+    rewards, terminal = problem.task.reward(all_states, actions, nxt), problem.task.is_terminal(nxt)
+    obs = problem.true_model.sample_observations(nxt, actions, generator=g)
+    log_lik = problem.true_model.log_likelihood(nxt, actions, obs)
+    for i, ((x, y), a) in enumerate(zip(all_states.tolist(), actions.tolist())):
+        nx, ny, reward, done = step(x, y, a)
+        assert (nx, ny) == tuple(nxt[i].tolist()) and reward == float(rewards[i]) and done == bool(terminal[i])
+        assert math.isclose(log_likelihood(nx, ny, obs[i].tolist()), float(log_lik[i]), rel_tol=1e-9, abs_tol=1e-9)

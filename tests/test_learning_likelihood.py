@@ -11,11 +11,17 @@ from voila.learning.trainer import fit
 NOISE = 0.05
 
 
+def toy_mean(s, a):
+    """The toy's noise-free observation: ``[n, 2], [n] -> [n, 2]``."""
+    return torch.stack([torch.sin(2 * s[:, 0]) + 0.3 * a, s[:, 1] * s[:, 0] + 0.5 * s[:, 1]], dim=1)
+
+
 def toy(n, g):
-    """s ~ U[-1, 1]^2, a in {0, 1, 2}, o = (sin(2 s_0) + 0.3 a, s_1 * s_0) + N(0, NOISE^2): ``[n, 2], [n], [n, 2]``."""
+    """s ~ U[-1, 1]^2, a in {0, 1, 2}, o = (sin(2 s_0) + 0.3 a, s_1 s_0 + 0.5 s_1) + N(0, NOISE^2):
+    ``[n, 2], [n], [n, 2]`` and the mean ``[n, 2]``."""
     s = torch.rand(n, 2, generator=g) * 2 - 1
     a = torch.randint(3, (n,), generator=g)
-    mean = torch.stack([torch.sin(2 * s[:, 0]) + 0.3 * a, s[:, 1] * s[:, 0] + 0.5 * s[:, 1]], dim=1)
+    mean = toy_mean(s, a)
     return s, a, mean + NOISE * torch.randn(n, 2, generator=g), mean
 
 
@@ -38,15 +44,15 @@ def test_pair_logits_equal_rowwise_scores():
 
 def test_pair_logits_equal_rowwise_scores_images():
     torch.manual_seed(0)
-    ae = ConvObservationAutoencoder((16, 16, 1), 2, 3, latent_dim=8, width=32, num_layers=2).eval()
+    ae = ConvObservationAutoencoder((1, 16, 16), 2, 3, latent_dim=8, width=32, num_layers=2).eval()
     m = LikelihoodModel(2, 8, 3, width=32, num_layers=3, autoencoder=ae, residual=False)
     s, a = torch.randn(5, 2), torch.randint(3, (5,))
-    o = torch.randint(0, 256, (5, 16, 16, 1), dtype=torch.uint8)
+    o = torch.randint(0, 256, (5, 1, 16, 16), dtype=torch.uint8)
     L = m.pair_logits(s, a, o)
     rows = m(s.repeat_interleave(5, 0), a.repeat_interleave(5), o.repeat(5, 1, 1, 1)).reshape(5, 5)
     assert torch.allclose(L, rows, atol=1e-4)
     # one image expanded over many states (the filter's call) scores like the materialised copies
-    one = o[:1].expand(5, 16, 16, 1)
+    one = o[:1].expand(5, 1, 16, 16)
     assert torch.allclose(m(s, a, one), m(s, a, one.contiguous()), atol=1e-5)
 
 
@@ -114,3 +120,44 @@ def test_info_nce_ranks_the_true_pair_first(residual, tmp_path):
     spearman = float(((rl * re).sum(1) / (rl.norm(dim=1) * re.norm(dim=1))).mean())
     print(f"InfoNCE (residual={residual}): top-1 {learned:.3f} (exact {exact:.3f}, before {before:.3f}), spearman {spearman:.3f}")
     assert spearman > 0.8, spearman
+
+
+@pytest.mark.parametrize("residual", [False, True])
+def test_trained_l_ranks_the_true_state_first_for_each_observation(residual, tmp_path):
+    """What the filter asks of l: one observation o (taken after action a), many candidate states;
+    the true state must score highest. 200 observations, each against its true state and 31
+    other held-out states in shuffled order, all with that observation's action."""
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(1)
+    s, a, o, _ = toy(8000, g)
+    m = LikelihoodModel(2, 2, 3, width=64, num_layers=3, residual=residual)
+    m.state_norm.fit(s)
+    m.obs_norm.fit(o)
+    if residual:  # f_Z: a one-step sampler fitted to the toy's mean (its noise-free output is all l uses)
+        from voila.learning.distill import DistilledSampler
+
+        f_z = DistilledSampler(2, 2, 3, width=64, num_layers=2)
+        f_z.cond_norm.fit(s)
+        f_z.x_norm.fit(o)
+        fit("f_z", f_z, lambda i, gen: ((f_z(s[i], a[i], torch.zeros(len(i), 2)) - o[i]) ** 2).mean(), 8000,
+            ComponentConfig(width=64, num_layers=2, steps=600, batch_size=128, lr=3e-3, warmup_steps=20), tmp_path)
+        m.set_observation_sampler(f_z.requires_grad_(False))
+        m.fit_residual_scale(s, a, o)
+    cfg = ComponentConfig(width=64, num_layers=3, steps=400, batch_size=64, lr=3e-3, warmup_steps=20)
+    params = list(m.net.parameters()) + ([m.quad] if residual else [])
+    fit("lik", m, lambda i, gen: info_nce(m.pair_logits(s[i], a[i], o[i])), 8000, cfg, tmp_path, params=params)
+    M, K = 200, 32
+    held_s, held_a, held_o, _ = toy(M * K, g)
+    cand = held_s.reshape(M, K, 2)  # row j: observation j's true state first, then 31 others
+    perm = torch.argsort(torch.rand(M, K, generator=g), dim=1)
+    cand = cand.gather(1, perm[..., None].expand(M, K, 2))  # shuffled: the true state at column truth
+    truth = perm.argsort(dim=1)[:, 0]
+    obs, act = held_o.reshape(M, K, 2)[:, 0], held_a.reshape(M, K)[:, 0]
+    with torch.no_grad():
+        learned = m(cand.reshape(-1, 2), act.repeat_interleave(K), obs.repeat_interleave(K, 0)).reshape(M, K)
+    exact = -((obs[:, None, :] - toy_mean(cand.reshape(-1, 2), act.repeat_interleave(K)).reshape(M, K, 2)) ** 2).sum(-1)
+    acc = float((learned.argmax(1) == truth).float().mean())
+    acc_exact = float((exact.argmax(1) == truth).float().mean())
+    print(f"state ranking (residual={residual}): top-1 {acc:.3f}, exact {acc_exact:.3f}, chance {1 / K:.3f}")
+    # chance is 1/32: 6 +- 2.5 of 200 hits; 0.5 is 38 standard deviations above it
+    assert acc > 0.5 and acc > acc_exact - 0.25, (acc, acc_exact)

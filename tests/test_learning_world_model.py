@@ -30,7 +30,7 @@ def tiny(steps=120, lik_steps=60, ae_steps=120, **extra):
 @pytest.fixture(scope="module")
 def fp_model(tmp_path_factory):
     p = voila.make("floor-positioning")
-    data = collect(p.world_model, p.task, 4000, seed=1, num_envs=64, problem=p.name)
+    data = collect(p.true_model, p.task, 4000, seed=1, num_envs=64, problem=p.name)
     out = tmp_path_factory.mktemp("fp")
     summary = train_world_model(data, out, tiny())
     return out, summary
@@ -47,7 +47,7 @@ def test_training_writes_every_component(fp_model):
     assert summary["total_train_time_s"] > 0 and set(summary["components_s"]) >= {"likelihood"}
     # a rerun finds everything trained and skips it
     again = train_world_model(__import__("voila.learning.data", fromlist=["x"]).collect(
-        voila.make("floor-positioning").world_model, voila.make("floor-positioning").task, 4000, seed=1,
+        voila.make("floor-positioning").true_model, voila.make("floor-positioning").task, 4000, seed=1,
         num_envs=64, problem="floor-positioning"), out, tiny())
     assert again["components_s"] == summary["components_s"]
 
@@ -119,7 +119,7 @@ def test_particle_filter_runs_on_the_learned_model(fp_model):
     wm = load_world_model(out)
     p = voila.make("floor-positioning")
     belief = p.initial_belief(300, generator=torch.Generator().manual_seed(0))
-    obs = p.world_model.sample_observations(torch.tensor([[1.0, 0.3]]), torch.tensor([4]))
+    obs = p.true_model.sample_observations(torch.tensor([[1.0, 0.3]]), torch.tensor([4]))
     b2 = belief.update(wm, 4, obs[0])
     assert isinstance(b2, ParticleBelief) and b2.num_particles == 300 and math.isfinite(b2.effective_sample_size())
 
@@ -194,9 +194,9 @@ def test_resume_after_interruption_matches_uninterrupted(tmp_path):
 
 
 class BlobWorld(WorldModel):
-    """State (x, y) in [0, 1]^2, 4 moves of 0.1 (clamped); o: a 16 x 16 uint8 image of a blob at (x, y)."""
+    """State (x, y) in [0, 1]^2, 4 moves of 0.1 (clamped); o: a 1 x 16 x 16 uint8 image of a blob at (x, y)."""
 
-    state_dim, obs_shape, num_actions = 2, (16, 16, 1), 4
+    state_dim, obs_shape, num_actions = 2, (1, 16, 16), 4
 
     def sample_next_states(self, states, actions, generator=None):
         moves = torch.tensor([[0.1, 0], [-0.1, 0], [0, 0.1], [0, -0.1]], dtype=states.dtype)
@@ -207,7 +207,7 @@ class BlobWorld(WorldModel):
         x, y = next_states[:, 0, None, None].float(), next_states[:, 1, None, None].float()
         img = torch.exp(-((grid[None, None, :] - x) ** 2 + (grid[None, :, None] - y) ** 2) / (2 * 0.1**2))
         img = img + 0.05 * torch.randn(img.shape, generator=generator)
-        return (img.clamp(0, 1) * 255).round().to(torch.uint8)[..., None]
+        return (img.clamp(0, 1) * 255).round().to(torch.uint8)[:, None]
 
     def log_likelihood(self, next_states, actions, observations):
         raise NotImplementedError
@@ -229,20 +229,20 @@ class BlobTask(Task):
 def test_image_observations_end_to_end(tmp_path):
     torch.manual_seed(0)
     data = collect(BlobWorld(), BlobTask(), 2000, seed=0, num_envs=50, problem="blob")
-    assert data.observations.dtype == torch.uint8 and data.is_image
+    assert data.observations.dtype == torch.uint8 and data.header["obs_dtype"] == "uint8"
     summary = train_world_model(data, tmp_path / "m", tiny(steps=150, lik_steps=150, ae_steps=500))
     assert "autoencoder" in summary["components_s"]
     wm = load_world_model(tmp_path / "m")
     s = torch.rand(64, 2)
     a = torch.randint(4, (64,))
     o = wm.sample_observations(s, a, torch.Generator().manual_seed(0))
-    assert o.shape == (64, 16, 16, 1) and o.dtype == torch.uint8
+    assert o.shape == (64, 1, 16, 16) and o.dtype == torch.uint8
     # the autoencoder reconstructs better than the mean image
     ae = wm.autoencoder
     real = BlobWorld().sample_observations(s, a, torch.Generator().manual_seed(1))
     with torch.no_grad():
         rec = ae.decode(s, a, ae.encode(s, a, real))
-    target = real.permute(0, 3, 1, 2).float() / 255
+    target = real.float() / 255
     assert float(((rec - target) ** 2).mean()) < 0.7 * float(((target.mean(0, keepdim=True) - target) ** 2).mean())
     # the likelihood scores real images: the true state beats a far one for most images
     ll_true = wm.log_likelihood(s, a, real)
@@ -250,9 +250,40 @@ def test_image_observations_end_to_end(tmp_path):
     ll_far = wm.log_likelihood(far, a, real)
     assert ll_true.shape == (64,) and float((ll_true > ll_far).float().mean()) > 0.7
     # one image expanded over many particles (the filter's call) works
-    one = real[:1].expand(64, 16, 16, 1)
+    one = real[:1].expand(64, 1, 16, 16)
     assert wm.log_likelihood(s, a, one).shape == (64,)
     with pytest.raises(TypeError, match="uint8"):
         wm.log_likelihood(s, a, real.float())
     bf = load_world_model(tmp_path / "m", dtype="bfloat16")
     assert bf.sample_observations(s, a).dtype == torch.uint8
+
+
+# --- the training device ----------------------------------------------------------------------------
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_train_on_cuda_without_cuda_is_a_one_line_error(tmp_path, capsys):
+    from voila.cli import main
+
+    out = tmp_path / "m"
+    assert main(["train", "floor-positioning", "--data", str(tmp_path / "nothing"), "--out", str(out),
+                 "--device", "cuda"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no CUDA" in err and "--device cpu" in err, err
+    assert not out.exists()  # checked before anything is read or written
+    assert main(["train", "floor-positioning", "--data", str(tmp_path / "nothing"), "--out", str(out),
+                 "--device", "tpu"]) == 2
+    assert "use cpu, cuda or cuda:N" in capsys.readouterr().err
+
+
+def test_training_on_an_explicit_cpu_device_matches_the_default(tmp_path):
+    p = voila.make("floor-positioning")
+    data = collect(p.true_model, p.task, 4000, seed=1, num_envs=64, problem=p.name)
+    cfg = tiny(steps=20, lik_steps=10)
+    train_world_model(data, tmp_path / "a", cfg)
+    summary = train_world_model(data, tmp_path / "b", cfg, device=torch.device("cpu"))
+    assert summary["device"] == "cpu"
+    for name in ("transition_distilled", "observation_distilled", "likelihood"):
+        a, _ = read_tensors(tmp_path / "a" / f"{name}.safetensors")
+        b, _ = read_tensors(tmp_path / "b" / f"{name}.safetensors")
+        assert all(torch.equal(a[k], b[k]) for k in a), name

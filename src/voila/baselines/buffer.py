@@ -10,16 +10,20 @@ from voila.baselines.rsac import Batch
 class EpisodeBuffer:
     """A ring of ``capacity`` episode slots, each up to ``max_steps`` steps (FIFO when full).
 
-    Slot tensors: observations ``[C, max_steps + 1, O]``, actions / rewards / terminated
-    ``[C, max_steps]``, lengths ``[C]``. ``sample`` draws episodes uniformly and cuts the batch
-    to its longest episode, so short episodes cost short LSTM passes.
+    Slot tensors: observations ``[C, max_steps + 1, O]`` in ``obs_dtype`` (float32 readings, or
+    uint8 for image pixels: a quarter of the memory, 1.2 GB instead of 5 GB for 5,000 episodes
+    of 81 images of 3 x 32 x 32), actions / rewards / terminated ``[C, max_steps]``, lengths
+    ``[C]``. ``sample`` draws episodes uniformly, cuts the batch to its longest episode (so short
+    episodes cost short LSTM passes) and converts its observations to float32 (same values).
     """
 
-    def __init__(self, capacity: int, max_steps: int, obs_dim: int):
+    def __init__(self, capacity: int, max_steps: int, obs_dim: int, obs_dtype: torch.dtype = torch.float32):
         if capacity < 1 or max_steps < 1:
             raise ValueError(f"capacity and max_steps must be >= 1, got {capacity}, {max_steps}")
+        if obs_dtype not in (torch.float32, torch.uint8):
+            raise ValueError(f"observations are stored as float32 or uint8, not {obs_dtype}")
         self.capacity, self.max_steps, self.obs_dim = capacity, max_steps, obs_dim
-        self.observations = torch.zeros(capacity, max_steps + 1, obs_dim)
+        self.observations = torch.zeros(capacity, max_steps + 1, obs_dim, dtype=obs_dtype)
         self.actions = torch.zeros(capacity, max_steps, dtype=torch.int64)
         self.rewards = torch.zeros(capacity, max_steps)
         self.terminated = torch.zeros(capacity, max_steps)
@@ -30,12 +34,14 @@ class EpisodeBuffer:
     def add(
         self, observations: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, terminated: torch.Tensor
     ) -> None:
-        """One episode: ``[L + 1, O], [L], [L], [L]`` (L >= 1 steps)."""
+        """One episode: observations ``[L + 1, O]`` in the buffer's dtype, ``[L], [L], [L]`` (L >= 1 steps)."""
         length = actions.shape[0]
         if not 1 <= length <= self.max_steps:
             raise ValueError(f"episode length {length} is outside 1..{self.max_steps}")
         if observations.shape != (length + 1, self.obs_dim):
             raise ValueError(f"observations must be [{length + 1}, {self.obs_dim}], got {list(observations.shape)}")
+        if observations.dtype != self.observations.dtype:
+            raise TypeError(f"this buffer stores {self.observations.dtype} observations, got {observations.dtype}")
         i = self.next
         self.observations[i].zero_()
         self.actions[i].zero_()
@@ -53,7 +59,7 @@ class EpisodeBuffer:
         return self.size
 
     def sample(self, batch_size: int, generator: torch.Generator | None = None) -> Batch:
-        """``batch_size`` episodes drawn uniformly with replacement, padded to the longest."""
+        """``batch_size`` episodes drawn uniformly with replacement, padded to the longest (float32 observations)."""
         if self.size == 0:
             raise ValueError("cannot sample from an empty buffer")
         idx = torch.randint(self.size, (batch_size,), generator=generator)
@@ -61,7 +67,7 @@ class EpisodeBuffer:
         t = int(lengths.max())
         mask = (torch.arange(t)[None, :] < lengths[:, None]).to(torch.float32)
         return Batch(
-            observations=self.observations[idx, : t + 1],
+            observations=self.observations[idx, : t + 1].to(torch.float32),
             actions=self.actions[idx, :t],
             rewards=self.rewards[idx, :t],
             terminated=self.terminated[idx, :t],
@@ -84,10 +90,11 @@ class EpisodeBuffer:
         """Restore what :meth:`state_tensors` returned (and ``size``, ``next``)."""
         if size > self.capacity or tensors["lengths"].shape[0] != size:
             raise ValueError(f"buffer state of {size} episodes does not fit capacity {self.capacity}")
-        if tensors["observations"].shape[1:] != self.observations.shape[1:]:
+        stored = tensors["observations"]
+        if stored.shape[1:] != self.observations.shape[1:] or stored.dtype != self.observations.dtype:
             raise ValueError(
-                f"buffer observations {list(tensors['observations'].shape[1:])} do not match "
-                f"{list(self.observations.shape[1:])}"
+                f"buffer observations {list(stored.shape[1:])} {stored.dtype} do not match "
+                f"{list(self.observations.shape[1:])} {self.observations.dtype}"
             )
         for name in ("observations", "actions", "rewards", "terminated", "lengths"):
             getattr(self, name)[:size] = tensors[name]

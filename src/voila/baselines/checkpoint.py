@@ -17,18 +17,14 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
+from voila.learning.io import write_text
+
 FORMAT = "voila-rsac/1"
 LATEST = "latest.json"
 
 
 class CorruptCheckpointError(ValueError):
     """A checkpoint file exists but cannot be read, or its two halves disagree."""
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _read_json(path: Path) -> dict:
@@ -49,8 +45,8 @@ def save_checkpoint(run_dir: str | Path, tensors: dict[str, torch.Tensor], heade
     contiguous = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
     save_file(contiguous, str(tmp), metadata={"format": FORMAT, "transitions": str(header["transitions"])})
     os.replace(tmp, weights)
-    atomic_write_text(meta, json.dumps({"format": FORMAT, **header}, indent=1))
-    atomic_write_text(run_dir / LATEST, json.dumps({"checkpoint": name}))
+    write_text(meta, json.dumps({"format": FORMAT, **header}, indent=1))
+    write_text(run_dir / LATEST, json.dumps({"checkpoint": name}))
     old = sorted(p.stem for p in run_dir.glob("checkpoint_*.json"))
     for stem in old[:-keep] if keep > 0 else []:
         for suffix in (".safetensors", ".json"):
@@ -102,23 +98,3 @@ def load_checkpoint(run_dir: str | Path, prefixes: tuple[str, ...] | None = None
     except SafetensorError as error:
         raise CorruptCheckpointError(f"{weights} is not a readable safetensors file ({error})") from error
     return tensors, header
-
-
-def flatten_optimizer(optimizer: torch.optim.Optimizer, prefix: str) -> tuple[dict[str, torch.Tensor], list]:
-    """An optimiser's state as flat tensors ``{prefix.<param>.<key>: tensor}`` plus its JSON param groups."""
-    state = optimizer.state_dict()
-    tensors = {}
-    for index, entry in state["state"].items():
-        for key, value in entry.items():
-            tensors[f"{prefix}.{index}.{key}"] = value if torch.is_tensor(value) else torch.tensor(value)
-    return tensors, state["param_groups"]
-
-
-def unflatten_optimizer(optimizer: torch.optim.Optimizer, prefix: str, tensors: dict[str, torch.Tensor], groups: list) -> None:
-    """Inverse of :func:`flatten_optimizer`: load the state into ``optimizer``."""
-    state: dict[int, dict] = {}
-    for key, value in tensors.items():
-        if key.startswith(prefix + "."):
-            index, name = key[len(prefix) + 1 :].split(".", 1)
-            state.setdefault(int(index), {})[name] = value
-    optimizer.load_state_dict({"state": state, "param_groups": groups})

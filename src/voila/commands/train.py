@@ -15,23 +15,23 @@ def register(subparsers) -> None:
     parser.add_argument("--override", default=None,
                         help='JSON merged into the profile, e.g. \'{"likelihood": {"steps": 100}}\'')
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    parser.add_argument("--device", default="cpu", help="where to train: cpu, cuda or cuda:N (default cpu)")
     parser.set_defaults(func=run)
 
 
 def run(args) -> None:
-    from voila.learning.config import PROFILES
+    from voila.learning.config import profile_config
+    from voila.problems import spec
     from voila.learning.data import load_dataset
-    from voila.learning.training import train_world_model
+    from voila.learning.training import train_world_model, training_device
 
+    device = training_device(args.device)  # before anything is read or written
     if args.threads:
         torch.set_num_threads(args.threads)
     data = load_dataset(args.data)
     if data.header["problem"] != args.problem:
         raise ValueError(f"the dataset at {args.data} was collected on {data.header['problem']!r}, not {args.problem!r}")
-    cfg = PROFILES[args.profile].replace(seed=args.seed)
-    if args.override:
-        cfg = cfg.override(json.loads(args.override))
-        cfg = cfg.replace(profile=f"{cfg.profile}+override")
-    summary = train_world_model(data, args.out, cfg, data_dir=args.data)
+    cfg = profile_config(args.profile, args.seed, spec(args.problem).train_override, args.override)
+    summary = train_world_model(data, args.out, cfg, data_dir=args.data, device=device)
     print(json.dumps(summary, indent=2))
     print(f"model written to {args.out}; load it with voila.load_world_model({args.out!r})")

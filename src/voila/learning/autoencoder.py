@@ -8,7 +8,8 @@ back to the image, linear, clamped to [0, 1] when decoding (a sigmoid saturated 
 training on mostly dark images). Trained with
 ``L_rec = E ||o - D(s', a, E(s', a, o))||^2`` on pixels scaled to [0, 1], then frozen.
 
-Images are ``[B, H, W, C]`` (channels last, as Gymnasium returns them) or ``[B, H, W]``, uint8.
+Images are uint8 ``[B, C, H, W]`` (the layout of ``ProblemSpec.obs_dtype == "uint8"``), scaled
+to [0, 1] inside (:func:`to_unit`) and back to uint8 (:func:`to_uint8`) after decoding.
 The conv trunk depends on o alone, so :meth:`ConvObservationAutoencoder.encode_features` can run
 once per image and :meth:`encode_from_features` pair it with any (s', a): the likelihood uses
 that to score one real image against many particles (and all B x B pairs in training).
@@ -23,25 +24,14 @@ from torch import nn
 from voila.learning.nets import ConditionedMLP, Normalizer
 
 
-def image_layout(obs_shape: tuple[int, ...]) -> tuple[int, int, int]:
-    """``(C, H, W)`` of an image observation shape ``(H, W, C)`` or ``(H, W)``."""
-    if len(obs_shape) == 3:
-        return obs_shape[2], obs_shape[0], obs_shape[1]
-    if len(obs_shape) == 2:
-        return 1, obs_shape[0], obs_shape[1]
-    raise ValueError(f"image observations must have shape (H, W, C) or (H, W), got {tuple(obs_shape)}")
+def to_unit(o: torch.Tensor) -> torch.Tensor:
+    """uint8 images ``[B, C, H, W]`` -> float32 in [0, 1], same shape."""
+    return o.to(torch.float32) / 255.0
 
 
-def to_chw(o: torch.Tensor, obs_shape: tuple[int, ...]) -> torch.Tensor:
-    """uint8 ``[B, *obs_shape]`` -> float ``[B, C, H, W]`` in [0, 1]."""
-    x = o.to(torch.float32) / 255.0
-    return x.permute(0, 3, 1, 2) if len(obs_shape) == 3 else x[:, None]
-
-
-def from_chw(x: torch.Tensor, obs_shape: tuple[int, ...]) -> torch.Tensor:
-    """float ``[B, C, H, W]`` in [0, 1] -> uint8 ``[B, *obs_shape]`` (rounded, clamped)."""
-    img = (x.clamp(0, 1) * 255.0).round().to(torch.uint8)
-    return img.permute(0, 2, 3, 1) if len(obs_shape) == 3 else img[:, 0]
+def to_uint8(x: torch.Tensor) -> torch.Tensor:
+    """float images in [0, 1] ``[B, C, H, W]`` -> uint8 (clamped, rounded), same shape."""
+    return (x.clamp(0, 1) * 255.0).round().to(torch.uint8)
 
 
 class ConvObservationAutoencoder(nn.Module):
@@ -52,7 +42,11 @@ class ConvObservationAutoencoder(nn.Module):
         super().__init__()
         self.obs_shape, self.state_dim, self.num_actions = tuple(obs_shape), state_dim, num_actions
         self.latent_dim, self.width, self.num_layers, self.channels = latent_dim, width, num_layers, tuple(channels)
-        C, H, W = image_layout(self.obs_shape)
+        if len(self.obs_shape) != 3 or min(self.obs_shape[1:]) < 2 ** len(channels):
+            raise ValueError(f"image observations must be laid out [C, H, W] with H, W >= {2 ** len(channels)} "
+                             f"(one halving per conv layer), got {list(self.obs_shape)}; "
+                             "a channels-last image needs .permute(2, 0, 1) in the problem's sensor")
+        C, H, W = self.obs_shape
         convs: list[nn.Module] = []
         c_in = C
         for c in channels:
@@ -74,8 +68,8 @@ class ConvObservationAutoencoder(nn.Module):
         self.deconv = nn.Sequential(*deconvs)
 
     def encode_features(self, o: torch.Tensor) -> torch.Tensor:
-        """conv(o): uint8 ``[B, *obs_shape] -> [B, F]`` (independent of s', a)."""
-        return self.conv(to_chw(o, self.obs_shape).to(self.head.inp.weight.dtype))
+        """conv(o): uint8 ``[B, C, H, W] -> [B, F]`` (independent of s', a)."""
+        return self.conv(to_unit(o).to(self.head.inp.weight.dtype))
 
     def encode_from_features(self, feats: torch.Tensor, s_n: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """z = head([feats; s'_norm; onehot(a)]): ``[B, F], [B, S], [B] -> [B, latent_dim]``."""
@@ -83,7 +77,7 @@ class ConvObservationAutoencoder(nn.Module):
         return self.head(torch.cat([feats.to(dtype), s_n.to(dtype)], dim=1), a)
 
     def encode(self, s: torch.Tensor, a: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
-        """z = E(s', a, o): ``[B, S], [B], [B, *obs_shape] -> [B, latent_dim]``."""
+        """z = E(s', a, o): ``[B, S], [B], uint8 [B, C, H, W] -> [B, latent_dim]``."""
         return self.encode_from_features(self.encode_features(o), self.state_norm(s.to(torch.float32)), a)
 
     def decode(self, s: torch.Tensor, a: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
@@ -96,14 +90,14 @@ class ConvObservationAutoencoder(nn.Module):
         s_n = self.state_norm(s.to(torch.float32))
         h = self.dec_mlp(torch.cat([z.to(dtype), s_n.to(dtype)], dim=1), a)
         x = self.deconv(h.reshape(-1, *self.feature_shape))
-        C, H, W = image_layout(self.obs_shape)
+        H, W = self.obs_shape[1:]
         if x.shape[-2:] != (H, W):
             x = F.interpolate(x, size=(H, W), mode="bilinear", align_corners=False)
         return x.to(torch.float32)
 
     def loss(self, s: torch.Tensor, a: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
         """L_rec = mean squared pixel error (pixels in [0, 1])."""
-        return ((self.decode_raw(s, a, self.encode(s, a, o)) - to_chw(o, self.obs_shape)) ** 2).mean()
+        return ((self.decode_raw(s, a, self.encode(s, a, o)) - to_unit(o)) ** 2).mean()
 
     def config(self) -> dict:
         return {"obs_shape": list(self.obs_shape), "state_dim": self.state_dim, "num_actions": self.num_actions,

@@ -1,26 +1,25 @@
 """Training configurations: one :class:`ComponentConfig` per learned network, two profiles.
 
-``PAPER``: the paper's network sizes (transition denoiser 5 x 1024, observation denoiser 5 x 512,
-distilled samplers 4 x 1024, likelihood 3 x 256, conv autoencoder with a 2 x 512 MLP to a 64-D
-latent), with schedules of ours, measured on FloorPositioning: the distilled samplers at lr 1e-3
-(at 3e-4 the bfloat16 f_T stayed at 4.7x its teacher's energy distance to the simulator, at 1e-3
-it comes to 0.6x-0.8x), ODE targets from 10 DDIM steps (``voila assess``: the transition
-sampler's distance within 4% of 25 steps; the observation sampler's is 14% above its 25-step
-value, yet f_Z distilled from it comes below it) and 300 likelihood steps (B = 256 means
-65,536 pairs a step); about 20 minutes on 2 CPU threads. ``FAST``: small networks and short schedules for a 2-core CPU (under 600 s in all on
-FloorPositioning), sized for planning: the planner calls f_T, f_Z and l on 10^4-10^5 rows
-many times a second, so small generators also plan faster. The transition models get 16,000
-steps each, 4x the others': the moves a short wall blocks are 1% of FloorPositioning's 50K rows
-(480), and at 4,000 steps f_T let 52% of them through (23% at 16,000). A robot whose model walks
-it through a wall that the world does not let it pass stays stuck there: with 4,000 steps, two
-of six test runs started beside a short wall reached the goal (twice), with 16,000 six and
-then four; over 100 test runs from b_0, 4 got stuck before and none after (README, "End to end").
+- ``PAPER``: the paper's network sizes (transition denoiser 5 x 1024, observation denoiser
+  5 x 512, distilled samplers 4 x 1024, likelihood 3 x 256, conv autoencoder with a 2 x 512 MLP
+  to a 64-D latent). Schedules: 6,000 steps per denoiser, 4,000 per distilled sampler at a
+  higher learning rate (1e-3), ODE targets from 10 DDIM steps, 300 likelihood steps of
+  B = 256 (65,536 InfoNCE pairs each); bfloat16 autocast for the MLPs.
+- ``FAST``: small networks (4 x 256 samplers, 3 x 128 likelihood) and short schedules, sized
+  for a 2-core CPU (the whole of ``voila train`` in minutes on a small problem) and for
+  planning, which calls f_T, f_Z and l on 10^4-10^5 rows many times a second, so small
+  generators also plan faster. The transition models get 4x the observation models' steps:
+  the moves a wall blocks are a small share of the data and f_T needs the longer schedule to
+  learn them.
+
+``voila experiment`` merges a problem's ``ProblemSpec.train_override`` into the profile it runs;
+measurements of what each profile gives are in the README.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
@@ -35,7 +34,7 @@ class ComponentConfig:
     warmup_steps: int = 200  # linear warm-up steps
     weight_decay: float = 0.0  # AdamW weight decay
     grad_clip: float = 1.0  # max global gradient norm
-    amp: bool = False  # bfloat16 autocast in training (uses AMX on recent Intel CPUs); weights stay float32
+    amp: bool = False  # bfloat16 autocast on the training device (AMX on recent Intel CPUs); weights stay float32
 
 
 @dataclass(frozen=True)
@@ -126,3 +125,20 @@ FAST = TrainConfig(
 )
 
 PROFILES = {"paper": PAPER, "fast": FAST}
+
+
+def profile_config(profile: str, seed: int, problem_override=None, override: str | dict | None = None) -> TrainConfig:
+    """The training profile ``profile`` with ``seed``, the problem's ``problem_override`` (its
+    spec's ``train_override``) merged in, then the user's ``override`` (JSON text or a dict; the
+    profile is then named ``PROFILE+override``). Unknown profiles list the known ones."""
+    import json
+
+    if profile not in PROFILES:
+        raise KeyError(f"unknown profile {profile!r}; known profiles: {', '.join(sorted(PROFILES))}")
+    cfg = PROFILES[profile].replace(seed=seed)
+    if problem_override:
+        cfg = cfg.override(dict(problem_override))
+    if override:
+        cfg = cfg.override(json.loads(override) if isinstance(override, str) else override)
+        cfg = cfg.replace(profile=f"{profile}+override")
+    return cfg

@@ -57,21 +57,20 @@ def ode_targets(
     steps: int,
     generator: torch.Generator,
     batch_size: int = 8192,
-    amp: bool = False,
     progress=None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Teacher samples for distillation, in large batches: ``c [M, C], a [M] -> (omega [M, D], x_hat_n [M, D])``.
 
-    ``x_hat_n`` is in the teacher's normalised units. ``amp`` runs the teacher in bfloat16 autocast.
+    ``x_hat_n`` is in the teacher's normalised units. Everything is made on ``c``'s device
+    (``generator`` must be on it too); the teacher runs in its own dtype, without autocast.
     """
     M = c.shape[0]
-    omega = torch.randn(M, teacher.x_dim, generator=generator)
-    out = torch.empty(M, teacher.x_dim)
+    omega = torch.randn(M, teacher.x_dim, generator=generator, device=c.device)
+    out = torch.empty(M, teacher.x_dim, device=c.device)
     c_n = teacher.cond_norm(c)
     for i in range(0, M, batch_size):
         j = min(M, i + batch_size)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
-            out[i:j] = teacher.sample_normalized(c_n[i:j], a[i:j], omega[i:j], steps)
+        out[i:j] = teacher.sample_normalized(c_n[i:j], a[i:j], omega[i:j], steps)
         if progress is not None:
             progress.update(j - i)
     return omega, out

@@ -159,13 +159,14 @@ class LikelihoodModel(nn.Module):
 
 @torch.no_grad()
 def neighbour_table(x: torch.Tensor, k: int, chunk: int = 4096) -> torch.Tensor:
-    """Indices of the ``k`` nearest other rows of each row of ``x [N, D]`` (Euclidean): ``-> [N, k]``."""
+    """Indices of the ``k`` nearest other rows of each row of ``x [N, D]`` (Euclidean): ``-> [N, k]`` on x's device."""
     n = x.shape[0]
     k = min(k, n - 1)
-    out = torch.empty(n, k, dtype=torch.int64)
+    out = torch.empty(n, k, dtype=torch.int64, device=x.device)
     for i in range(0, n, chunk):
         d = torch.cdist(x[i : i + chunk], x)
-        d[torch.arange(d.shape[0]), torch.arange(i, i + d.shape[0])] = float("inf")
+        rows = torch.arange(d.shape[0], device=x.device)
+        d[rows, rows + i] = float("inf")
         out[i : i + chunk] = d.topk(k, dim=1, largest=False).indices
     return out
 

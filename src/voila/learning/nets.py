@@ -19,7 +19,10 @@ from torch import nn
 class Normalizer(nn.Module):
     """x -> (x - mean) / std with dataset statistics kept as buffers (saved in the checkpoint).
 
-    ``mean``, ``std``: ``[D]``. A dimension with (near) zero spread gets std 1 (no blow-up).
+    ``mean``, ``std``: ``[D]``. A dimension whose values are all equal (a static state dimension
+    with one value in the training data) or whose std is below 1e-8 gets std 1, so that values
+    the data never showed are not blown up (float32 rounding leaves a constant column with a
+    std of ~1e-7 x its value, not 0).
     """
 
     def __init__(self, dim: int):
@@ -33,7 +36,8 @@ class Normalizer(nn.Module):
         x = x.reshape(x.shape[0], -1).to(torch.float32)
         self.mean.copy_(x.mean(0))
         std = x.std(0)
-        self.std.copy_(torch.where(std > 1e-8, std, torch.ones_like(std)))
+        varies = (std > 1e-8) & (x.amax(0) > x.amin(0))
+        self.std.copy_(torch.where(varies, std, torch.ones_like(std)))
         return self
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -124,7 +128,3 @@ class ConditionedMLP(nn.Module):
 
     def forward(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         return self.rest(self.first(x, a))
-
-
-def count_parameters(module: nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())

@@ -24,7 +24,7 @@ from torch import nn
 from tqdm import tqdm
 
 from voila.learning.config import ComponentConfig
-from voila.learning.io import read_json, read_tensors, write_json, write_tensors
+from voila.learning.io import flatten_optimizer, read_json, read_tensors, unflatten_optimizer, write_json, write_tensors
 
 
 def lr_at(step: int, cfg: ComponentConfig) -> float:
@@ -33,21 +33,6 @@ def lr_at(step: int, cfg: ComponentConfig) -> float:
         return cfg.lr * (step + 1) / cfg.warmup_steps
     p = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
     return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, p))))
-
-
-def _optimizer_tensors(opt: torch.optim.Optimizer, params: list[nn.Parameter]) -> dict[str, torch.Tensor]:
-    out = {}
-    for i, p in enumerate(params):
-        for k, v in opt.state.get(p, {}).items():
-            out[f"opt.{i}.{k}"] = v if isinstance(v, torch.Tensor) else torch.tensor(v)
-    return out
-
-
-def _load_optimizer(opt: torch.optim.Optimizer, params: list[nn.Parameter], tensors: dict[str, torch.Tensor]) -> None:
-    for key, v in tensors.items():
-        if key.startswith("opt."):
-            _, i, k = key.split(".", 2)
-            opt.state[params[int(i)]][k] = v
 
 
 def component_done(directory: Path, name: str) -> bool:
@@ -94,7 +79,9 @@ def fit(
     """Train ``module`` by minimising ``loss_fn(batch_index [B], generator)``; returns a summary.
 
     ``params``: the trainable parameters (default: all of ``module``'s that require grad).
-    Saves ``NAME.safetensors`` / ``NAME.json`` (with ``meta``) at the end.
+    Runs on the device of ``module``'s parameters (batch indices and noise are drawn there; the
+    tensors ``loss_fn`` indexes must live there too), under bfloat16 autocast for that device
+    type when ``cfg.amp``. Saves ``NAME.safetensors`` / ``NAME.json`` (with ``meta``) at the end.
     """
     directory = Path(directory)
     ckpt = directory / "checkpoints" / f"{name}.ckpt.safetensors"
@@ -106,7 +93,9 @@ def fit(
     if ckpt.is_file():
         tensors, info = read_tensors(ckpt)
         module.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
-        _load_optimizer(opt, params, tensors)
+        # the optimiser is rebuilt from the same config and its lr is set every step: its own
+        # param groups are the saved ones
+        unflatten_optimizer(opt, "opt", tensors, opt.state_dict()["param_groups"])
         start, elapsed_before = int(info["step"]), float(info["elapsed_s"])
         rows = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()] if log_path.exists() else []
         log_path.write_text("".join(json.dumps(r) + "\n" for r in rows if r["step"] <= start))
@@ -116,7 +105,7 @@ def fit(
 
     def save_checkpoint(step: int, elapsed: float) -> None:
         tensors = {f"model.{k}": v for k, v in module.state_dict().items()}
-        tensors.update(_optimizer_tensors(opt, params))
+        tensors.update(flatten_optimizer(opt, "opt")[0])
         write_tensors(ckpt, tensors, metadata={"step": step, "elapsed_s": elapsed, "component": name})
 
     module.train()
@@ -132,7 +121,7 @@ def fit(
             for group in opt.param_groups:
                 group["lr"] = lr_at(step, cfg)
             idx = torch.randint(num_rows, (cfg.batch_size,), generator=g, device=device)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp):
+            with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=cfg.amp):
                 loss = loss_fn(idx, g)
             loss = loss.float()
             if not bool(torch.isfinite(loss)):

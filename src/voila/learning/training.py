@@ -3,7 +3,11 @@
 Order: transition diffusion (v_T) -> ODE targets -> f_T; [image problems: autoencoder E, D,
 frozen]; observation diffusion (v_Z, on o or z) -> ODE targets -> f_Z; likelihood l.
 A finished component is skipped on a rerun; an interrupted one resumes from its last
-checkpoint (see ``trainer.py``); ODE targets are cached in ``checkpoints/``.
+checkpoint (see ``trainer.py``); ODE targets are cached in ``checkpoints/``. Training runs on one
+device (CPU or CUDA): the data, the modules, every batch and every noise draw live there.
+The dataset header says what the model is: ``state_kinds`` (missing: all continuous; f_T
+predicts the non-static dimensions, see ``world_model.StateLayout``) and ``obs_dtype``
+(``"uint8"``: images ``[C, H, W]``, modelled through the autoencoder's latent).
 """
 
 from __future__ import annotations
@@ -20,53 +24,80 @@ from voila.learning.distill import ode_targets
 from voila.learning.io import read_json, read_tensors, write_json, write_tensors
 from voila.learning.likelihood import grouped_batch, info_nce, neighbour_table
 from voila.learning.trainer import component_done, fit, load_component
-from voila.learning.world_model import MODEL_FORMAT, MODEL_VERSION, build_components
+from voila.learning.world_model import (MODEL_FORMAT, MODEL_VERSION, StateLayout, build_components, is_image,
+                                       model_state_kinds)
+
+
+def training_device(device: str | torch.device) -> torch.device:
+    """``device`` ("cpu", "cuda", "cuda:N") as a torch device, checked to be usable on this machine."""
+    try:
+        dev = torch.device(device)
+    except RuntimeError:
+        raise ValueError(f"unknown device {str(device)!r}; use cpu, cuda or cuda:N") from None
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"training runs on cpu or cuda, not {dev.type!r}; use cpu, cuda or cuda:N")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {str(device)!r} is not available: this torch ({torch.__version__}) sees no CUDA GPU; "
+                         "train with --device cpu, or install a CUDA build of torch on a machine with a GPU")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(f"device {str(device)!r} does not exist: this machine has {torch.cuda.device_count()} "
+                         "CUDA device(s); use --device cuda:0 .. cuda:N-1")
+    return dev
 
 
 def model_meta(data: Dataset, cfg: TrainConfig, data_dir: str | None) -> dict:
-    return {
+    """``model.json``: what the model is (from the dataset header) and how it was trained."""
+    h = data.header
+    meta = {
         "format": MODEL_FORMAT,
         "version": MODEL_VERSION,
-        "problem": data.header["problem"],
+        "problem": h["problem"],
         "state_dim": data.state_dim,
+        "state_kinds": list(h.get("state_kinds") or ["continuous"] * data.state_dim),
         "obs_shape": list(data.obs_shape),
-        "obs_dtype": "uint8" if data.is_image else "float32",
+        "obs_dtype": h["obs_dtype"],
         "num_actions": data.num_actions,
-        "image": data.is_image,
-        "parameterisation": {"transition": "s' = s + f_T(s, a, omega_T)", "observation": "o = f_Z(s', a, omega_Z)"
-                             if not data.is_image else "o = D(s', a, f_Z(s', a, omega_Z))"},
         "train_config": cfg.to_dict(),
-        "dataset_header": data.header,
+        "dataset_header": h,
         "dataset_dir": str(Path(data_dir).resolve()) if data_dir else None,
     }
+    meta["parameterisation"] = {
+        "transition": "s' = s + f_T(s, a, omega_T) on the non-static dims; static copied, angles wrapped, "
+                      "categorical rounded",
+        "observation": "o = D(s', a, f_Z(s', a, omega_Z))" if is_image(meta) else "o = f_Z(s', a, omega_Z)"}
+    return meta
 
 
 def _distill_targets(directory: Path, name: str, teacher, c, a, cfg: TrainConfig, seed: int):
-    """ODE targets ``(c_rep, a_rep, omega, x_hat_n)``, cached in ``checkpoints/NAME.targets.safetensors``."""
+    """ODE targets ``(c_rep, a_rep, omega, x_hat_n)`` on c's device, cached in
+    ``checkpoints/NAME.targets.safetensors``."""
     path = directory / "checkpoints" / f"{name}.targets.safetensors"
     k = cfg.distill_targets_per_row
     c_rep, a_rep = c.repeat(k, 1), a.repeat(k)
     if path.is_file():
-        t, info = read_tensors(path)
+        t, info = read_tensors(path, device=c.device)
         if info.get("ode_steps") == cfg.distill_ode_steps and t["omega"].shape[0] == c_rep.shape[0]:
             return c_rep, a_rep, t["omega"], t["x_hat"], float(info["time_s"])
     t0 = time.perf_counter()
-    g = torch.Generator().manual_seed(seed + 17)
+    g = torch.Generator(device=c.device).manual_seed(seed + 17)
     with tqdm(total=c_rep.shape[0], desc=f"{name} ODE targets ({cfg.distill_ode_steps} steps)",
               dynamic_ncols=True, mininterval=1.0) as bar:
         omega, x_hat = ode_targets(teacher.eval(), c_rep, a_rep, cfg.distill_ode_steps, g,
-                                   cfg.distill_target_batch, amp=False, progress=bar)
+                                   cfg.distill_target_batch, progress=bar)
     elapsed = time.perf_counter() - t0
     write_tensors(path, {"omega": omega, "x_hat": x_hat}, {"ode_steps": cfg.distill_ode_steps, "time_s": elapsed})
     return c_rep, a_rep, omega, x_hat, elapsed
 
 
-def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, data_dir: str | None = None) -> dict:
-    """Train (or resume) every component into ``directory``; returns the timing summary.
+def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, data_dir: str | None = None,
+                      device: str | torch.device = "cpu") -> dict:
+    """Train (or resume) every component into ``directory`` on ``device``; returns the timing summary.
 
     ``data`` is the whole dataset; ``cfg.holdout_fraction`` of its episodes are held out (the
-    split is reproducible from ``cfg.seed``) and never trained on.
+    split is reproducible from ``cfg.seed``) and never trained on. Weights are initialised on
+    the CPU from ``cfg.seed`` and then moved, so a CPU run does what it always did.
     """
+    device = training_device(device)
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     meta = model_meta(data, cfg, data_dir)
@@ -85,7 +116,7 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
         write_json(directory / "model.json", meta)
     train, _ = data.split(cfg.holdout_fraction, cfg.seed)
     torch.manual_seed(cfg.seed)
-    comps = build_components(meta, cfg)
+    comps = {name: module.to(device) for name, module in build_components(meta, cfg).items()}
     times: dict[str, float] = {}
     common = {"directory": directory, "seed": cfg.seed, "checkpoint_every_s": cfg.checkpoint_every_s,
               "log_every": cfg.log_every}
@@ -105,11 +136,11 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
         if extra_meta and "targets_time_s" in extra_meta:
             times[name + "_targets"] = extra_meta["targets_time_s"]
 
-    s, a, s2 = train.states, train.actions, train.next_states
+    s, a, s2 = (x.to(device) for x in (train.states, train.actions, train.next_states))
     N = len(train)
 
-    # --- transitions: x = delta = s' - s, condition c = s ---------------------------------
-    delta = s2 - s
+    # --- transitions: x = delta = s' - s on the non-static dims (angles wrapped), c = s ------
+    delta = StateLayout(model_state_kinds(meta)).delta(s, s2)
     td = comps["transition_diffusion"]
     if not component_done(directory, "transition_diffusion"):
         td.fit_normalizers(s, delta)
@@ -117,9 +148,9 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
     _distill(directory, "transition_distilled", td, comps["transition_distilled"], s, a, cfg, run)
 
     # --- observations: x = o (flattened) or z = E(s', a, o), condition c = s' -------------
-    if data.is_image:
+    if is_image(meta):
         ae = comps["autoencoder"]
-        o_img = train.observations
+        o_img = train.observations.to(device)
         if not component_done(directory, "autoencoder"):
             ae.state_norm.fit(s2)
         run("autoencoder", ae, lambda i, g: ae.loss(s2[i], a[i], o_img[i]), N, cfg.autoencoder)
@@ -128,7 +159,7 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
             x_obs = torch.cat([ae.encode(s2[i:i + 4096], a[i:i + 4096], o_img[i:i + 4096]) for i in range(0, N, 4096)])
         lik_obs = o_img
     else:
-        x_obs = train.observations.reshape(N, -1).to(torch.float32)
+        x_obs = train.observations.reshape(N, -1).to(device, torch.float32)
         lik_obs = x_obs
     od = comps["observation_diffusion"]
     if not component_done(directory, "observation_diffusion"):
@@ -156,7 +187,7 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
     run("likelihood", lik, lik_loss, N, cfg.likelihood, params=params)
 
     summary = {"profile": cfg.profile, "components_s": times, "total_train_time_s": round(sum(times.values()), 3),
-               "num_train_rows": N, "torch_threads": torch.get_num_threads()}
+               "num_train_rows": N, "device": str(device), "torch_threads": torch.get_num_threads()}
     write_json(directory / "training_summary.json", summary)
     return summary
 

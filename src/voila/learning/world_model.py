@@ -1,18 +1,21 @@
 """The learned world model (f_T, f_Z, l) behind :class:`voila.pomdp.WorldModel`, and its files.
 
 Parameterisation (all learned in normalised units, de-normalised in float32 or wider):
-- transitions: ``s' = s + delta``, ``delta = f_T(s, a, omega_T)``, omega_T ~ N(0, I_S); the
-  residual is added in the input states' dtype (float32 or float64), never in bfloat16;
+- transitions: ``s'_d = s_d + delta_d`` on the X non-static dimensions d, ``delta = f_T(s, a,
+  omega_T)``, omega_T ~ N(0, I_X); what each dimension is comes from ``model.json``'s
+  ``state_kinds`` (see :class:`StateLayout`): static dimensions are copied, angles learn the
+  wrapped delta and are wrapped, categorical ones are rounded. The residual is added in the
+  input states' dtype (float32 or float64), never in bfloat16;
 - observations: ``o = f_Z(s', a, omega_Z)`` for vector observations; for images
   ``z = f_Z(s', a, omega_Z)``, ``o = D(s', a, z)`` returned as uint8 like the simulator's
   images, so planner-sampled and real images are scored by the same path (see ``likelihood.py``);
 - likelihood: ``log_likelihood = l(s', a, o)``; particle weights ``exp(l / lambda)``.
 
-A model directory holds ``model.json`` (dimensions, problem, training config, dataset header)
-and one ``NAME.safetensors`` + ``NAME.json`` per component (``transition_diffusion``,
-``transition_distilled``, ``observation_diffusion``, ``observation_distilled``, ``likelihood``,
-``autoencoder`` for images). :func:`load_world_model` rebuilds the modules from the JSON and
-loads the weights strictly (shapes and finiteness checked).
+A model directory holds ``model.json`` (dimensions, state kinds, observation dtype, problem,
+training config, dataset header) and one ``NAME.safetensors`` + ``NAME.json`` per component
+(``transition_diffusion``, ``transition_distilled``, ``observation_diffusion``,
+``observation_distilled``, ``likelihood``, ``autoencoder`` for images). :func:`load_world_model`
+rebuilds the modules from the JSON and loads the weights strictly (shapes and finiteness checked).
 """
 
 from __future__ import annotations
@@ -23,13 +26,15 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from voila.learning.autoencoder import ConvObservationAutoencoder, from_chw
+from voila.belief import wrap_angle
+from voila.learning.autoencoder import ConvObservationAutoencoder, to_uint8
 from voila.learning.diffusion import DiffusionSampler
 from voila.learning.distill import DistilledSampler
 from voila.learning.io import CorruptFileError, read_json
 from voila.learning.likelihood import LikelihoodModel
 from voila.learning.trainer import component_done, load_component
 from voila.pomdp import WorldModel, check_actions, check_observations, check_states
+from voila.problems import STATE_KINDS
 
 MODEL_FORMAT = "voila-learned-world-model"
 MODEL_VERSION = 1
@@ -43,18 +48,95 @@ COMPONENTS = ("transition_diffusion", "transition_distilled", "observation_diffu
 CPU_CALL_ELEMENTS = 1 << 21
 
 
+class StateLayout:
+    """What f_T does with each state dimension, one of :data:`voila.problems.STATE_KINDS` each.
+
+    f_T predicts ``delta [B, X]`` for the X non-static dimensions (``dynamic``, in state order):
+    - ``continuous``: ``s'_d = s_d + delta_d``, delta learned as ``s'_d - s_d``;
+    - ``angle``: the wrapped delta ``wrap_angle(s'_d - s_d)`` is learned, and
+      ``s'_d = wrap_angle(s_d + delta_d)`` lies in [-pi, pi);
+    - ``categorical``: learned like ``continuous``, then ``s'_d`` is rounded to the nearest
+      integer (halves to even);
+    - ``static``: not predicted; ``s'_d = s_d`` exactly (bitwise), so it never drifts.
+    """
+
+    def __init__(self, kinds: tuple[str, ...]):
+        unknown = sorted(set(kinds) - set(STATE_KINDS))
+        if unknown:
+            raise ValueError(f"unknown state kinds {unknown}; known: {', '.join(STATE_KINDS)}")
+        self.kinds = tuple(kinds)
+        self.dynamic = [d for d, k in enumerate(self.kinds) if k != "static"]  # the X dims f_T predicts
+        if not self.dynamic:
+            raise ValueError("every state dimension is static: there is no transition to learn")
+        # positions within delta [B, X] of the angle dims, and state dims to round
+        self.angles = [i for i, d in enumerate(self.dynamic) if self.kinds[d] == "angle"]
+        self.categorical = [d for d, k in enumerate(self.kinds) if k == "categorical"]
+        self._index: dict[torch.device, tuple[torch.Tensor, ...]] = {}
+
+    @property
+    def x_dim(self) -> int:
+        """X, the number of non-static dimensions (f_T's output width)."""
+        return len(self.dynamic)
+
+    def _indices(self, device: torch.device) -> tuple[torch.Tensor, ...]:
+        if device not in self._index:
+            self._index[device] = tuple(torch.tensor(i, dtype=torch.int64, device=device)
+                                        for i in (self.dynamic, self.angles, self.categorical))
+        return self._index[device]
+
+    def delta(self, states: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
+        """f_T's target: ``[B, S], [B, S] -> [B, X]`` (angles wrapped into [-pi, pi))."""
+        dynamic, angles, _ = self._indices(states.device)
+        delta = next_states[:, dynamic] - states[:, dynamic]
+        if self.angles:
+            delta[:, angles] = wrap_angle(delta[:, angles])
+        return delta
+
+    def step(self, states: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+        """s' from s and f_T's ``delta``: ``[B, S], [B, X] -> [B, S]`` in the states' dtype."""
+        dynamic, angles, categorical = self._indices(states.device)
+        moved = states[:, dynamic] + delta.to(states.dtype)
+        if self.angles:
+            moved[:, angles] = wrap_angle(moved[:, angles])
+        out = states.clone()
+        out[:, dynamic] = moved
+        if self.categorical:
+            out[:, categorical] = out[:, categorical].round()
+        return out
+
+
+def model_state_kinds(meta: dict) -> tuple[str, ...]:
+    """``meta["state_kinds"]``; all ``"continuous"`` for models trained before it was recorded."""
+    S = int(meta["state_dim"])
+    kinds = tuple(meta.get("state_kinds") or ("continuous",) * S)
+    if len(kinds) != S:
+        raise CorruptFileError(f"the model description has {len(kinds)} state kinds for {S} state dimensions")
+    return kinds
+
+
+def is_image(meta: dict) -> bool:
+    """Whether a model description (``model.json``) is of uint8 image observations ``[C, H, W]``:
+    its ``obs_dtype`` (the dataset header's) is ``"uint8"``; absent: float32 vectors."""
+    return meta.get("obs_dtype", "float32") == "uint8"
+
+
 def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
-    """Fresh (untrained) modules for a model description ``meta`` and a :class:`TrainConfig` ``cfg``."""
+    """Fresh (untrained) modules for a model description ``meta`` and a :class:`TrainConfig` ``cfg``.
+
+    f_T and its teacher are conditioned on the whole state ``[S]`` and predict the ``X``
+    non-static dimensions (:class:`StateLayout`); f_Z, l and the autoencoder see all of s'.
+    """
     S, A = int(meta["state_dim"]), int(meta["num_actions"])
+    x_t = StateLayout(model_state_kinds(meta)).x_dim
     obs_shape = tuple(meta["obs_shape"])
-    image = bool(meta["image"])
+    image = is_image(meta)
     x_o = cfg.latent_dim if image else int(math.prod(obs_shape))
     c = {}
     td, tf = cfg.transition_diffusion, cfg.transition_distilled
     od, of, lc, ac = cfg.observation_diffusion, cfg.observation_distilled, cfg.likelihood, cfg.autoencoder
     ff = {"fourier": cfg.fourier_features, "fourier_scale": cfg.fourier_scale}
-    c["transition_diffusion"] = DiffusionSampler(S, S, A, td.width, td.num_layers, cfg.time_dim, **ff)
-    c["transition_distilled"] = DistilledSampler(S, S, A, tf.width, tf.num_layers, **ff)
+    c["transition_diffusion"] = DiffusionSampler(S, x_t, A, td.width, td.num_layers, cfg.time_dim, **ff)
+    c["transition_distilled"] = DistilledSampler(S, x_t, A, tf.width, tf.num_layers, **ff)
     ae = None
     if image:
         ae = ConvObservationAutoencoder(obs_shape, S, A, cfg.latent_dim, ac.width, ac.num_layers)
@@ -72,7 +154,7 @@ def _cast_nets(components: dict[str, nn.Module], dtype: torch.dtype) -> None:
 
     bfloat16 keeps ~3 significant digits; in float32 output layers the sampled residuals and
     observations keep float32 resolution of their last affine map (a 2 m distance in bfloat16
-    would be rounded to ~0.008 m, near the 0.01 m observation noise of FloorPositioning).
+    would be rounded to ~0.008 m, the size of a centimetre-scale sensor noise).
     """
     for m in components.values():
         for name in ("denoiser", "net"):
@@ -106,7 +188,9 @@ class LearnedWorldModel(WorldModel):
         self.state_dim = int(meta["state_dim"])
         self.obs_shape = tuple(meta["obs_shape"])
         self.num_actions = int(meta["num_actions"])
-        self.image = bool(meta["image"])
+        self.image = is_image(meta)
+        self.layout = StateLayout(model_state_kinds(meta))
+        self.state_kinds = self.layout.kinds
         self.device, self.dtype = device, dtype
         self.sampler, self.ode_steps = sampler, int(ode_steps)
         self.f_T = components["transition_distilled"]
@@ -145,13 +229,15 @@ class LearnedWorldModel(WorldModel):
 
     def sample_next_states(self, states: torch.Tensor, actions: torch.Tensor,
                            generator: torch.Generator | None = None) -> torch.Tensor:
-        """s' = s + f_T(s, a, omega_T): ``[B, S], [B] -> [B, S]`` in the states' dtype."""
+        """s' = s + f_T(s, a, omega_T) on the non-static dimensions, static ones copied, angles
+        wrapped, categorical ones rounded (:class:`StateLayout`): ``[B, S], [B] -> [B, S]`` in the
+        states' dtype."""
         check_states(states, self.state_dim)
         check_actions(actions, self.num_actions, states.shape[0])
-        omega = self._noise(states.shape[0], self.state_dim, generator)
+        omega = self._noise(states.shape[0], self.f_T.x_dim, generator)
         delta_n = self._sample("transition", states, actions, omega)
         delta = self.f_T.x_norm.inverse(delta_n)  # float32, outside inference mode -> ordinary tensor
-        return states + delta.to(states.dtype)
+        return self.layout.step(states, delta)
 
     def sample_latent_observations(self, next_states: torch.Tensor, actions: torch.Tensor,
                                    generator: torch.Generator | None = None) -> torch.Tensor:
@@ -161,14 +247,15 @@ class LearnedWorldModel(WorldModel):
 
     def sample_observations(self, next_states: torch.Tensor, actions: torch.Tensor,
                             generator: torch.Generator | None = None) -> torch.Tensor:
-        """o ~ f_Z(s', a, omega_Z): ``[B, S], [B] -> [B, *obs_shape]`` (float32, or uint8 images via D)."""
+        """o ~ f_Z(s', a, omega_Z): ``[B, S], [B] -> [B, *obs_shape]`` (float32, or uint8 images
+        ``[B, C, H, W]`` via D)."""
         check_states(next_states, self.state_dim, "next_states")
         check_actions(actions, self.num_actions, next_states.shape[0])
         x = self.sample_latent_observations(next_states, actions, generator)
         if not self.image:
             return x.reshape(-1, *self.obs_shape)
         with torch.inference_mode():
-            img = from_chw(self.autoencoder.decode(next_states, actions, x), self.obs_shape)
+            img = to_uint8(self.autoencoder.decode(next_states, actions, x))
         return img.clone()
 
     def log_likelihood(self, next_states: torch.Tensor, actions: torch.Tensor,

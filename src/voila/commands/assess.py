@@ -1,4 +1,4 @@
-"""``voila assess``: learned samplers and likelihood against the simulator, on held-out episodes."""
+"""``voila assess``: learned samplers, f_T's support and the likelihood's ranking against the simulator."""
 
 import json
 from pathlib import Path
@@ -7,14 +7,18 @@ from voila.learning.io import write_json
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("assess", help="two-sample distances and likelihood ranking vs the simulator")
+    parser = subparsers.add_parser("assess",
+                                   help="two-sample distances, f_T support and likelihood ranking vs the simulator")
     parser.add_argument("model", help="model directory (from `voila train`)")
     parser.add_argument("--data", default=None, help="dataset directory (default: the one the model was trained on)")
     parser.add_argument("--json", default=None, help="write the report here")
     parser.add_argument("--conditions", type=int, default=200, help="held-out (s, a) conditions")
     parser.add_argument("--samples", type=int, default=64, help="samples per condition and sampler")
     parser.add_argument("--ode-steps", default="1,2,5,10,25,50,100", help="ODE step counts of the diffusion sampler")
-    parser.add_argument("--candidates", type=int, default=64, help="B: candidates of the likelihood ranking")
+    parser.add_argument("--candidates", type=int, default=64,
+                        help="B: candidate states per observation in the likelihood ranking")
+    parser.add_argument("--observations", type=int, default=2048,
+                        help="held-out observations of the likelihood ranking")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.set_defaults(func=run)
@@ -24,7 +28,7 @@ def run(args) -> None:
     from voila.learning.assess import assess
     from voila.learning.data import load_dataset
     from voila.learning.world_model import load_world_model, read_model_meta
-    from voila.problems import make
+    from voila.problems import make, spec
 
     meta = read_model_meta(args.model)
     data_dir = args.data or meta.get("dataset_dir")
@@ -36,8 +40,10 @@ def run(args) -> None:
     model = load_world_model(args.model, device=args.device, diffusion=True)
     bf16 = load_world_model(args.model, device=args.device, dtype="bfloat16")
     steps = tuple(int(x) for x in args.ode_steps.split(","))
-    report = assess(model, make(meta["problem"]).world_model, held, conditions=args.conditions, samples=args.samples,
-                    steps=steps, candidates=args.candidates, seed=args.seed, bf16_model=bf16)
+    # the simulator of the world the data came from (its split), with the problem's radii and state kinds
+    problem = make(meta["problem"], split=data.header.get("split") or spec(meta["problem"]).data_split)
+    report = assess(model, problem, held, conditions=args.conditions, samples=args.samples, steps=steps,
+                    candidates=args.candidates, observations=args.observations, seed=args.seed, bf16_model=bf16)
     report["model"] = str(args.model)
     print(json.dumps(report, indent=2))
     if args.json:

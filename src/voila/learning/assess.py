@@ -1,39 +1,50 @@
 """``voila assess``: the learned samplers and likelihood against the simulator, on held-out data.
 
-Two-sample distance: the energy distance (Szekely & Rizzo) with the Euclidean norm,
+Everything here reads the problem's description (``ProblemSpec``): distances are in the
+problem's state units, radii r come from ``spec.assess_radii``, the static dimensions from
+``spec.state_kinds``; nothing assumes deterministic moves or an exact likelihood. "The
+simulator" is the world the data was collected in (the dataset's split).
+
+Samplers: the energy distance (Szekely & Rizzo) with the Euclidean norm,
 ``D(P, Q) = 2 E||X - Y|| - E||X - X'|| - E||Y - Y'||`` (U-statistics for the within-set terms,
-so it is unbiased and can dip slightly below 0 when P = Q). It is computed per held-out
-condition (s, a) (or (s', a) for observations) between K samples of the simulator and K of the
-model, and averaged over conditions; the simulator against an independent simulator sample
-gives the floor (0 for deterministic transitions). Units: those of the state / observation
-(images: pixels in [0, 1], flattened).
+so it is unbiased and can dip slightly below 0 when P = Q), per held-out condition (s, a) (or
+(s', a) for observations) between K samples of the simulator and K of the model, averaged over
+conditions; the simulator against an independent simulator sample gives the floor (0 for
+deterministic transitions). Units: those of the state / observation (images: pixels in [0, 1]).
 
-Blocked moves: the held-out rows where the world did not move although the action moves the
-state elsewhere in the data (an action whose median displacement is > 0), i.e. moves that a
-wall or a border blocked; the share of the distilled f_T's samples there that move by more than
-half that action's median displacement. A model that lets blocked moves through can walk a
-robot's belief through a wall the robot stays stuck behind.
+Support of f_T: for each held-out (s, a), the distance from each learned s' to its nearest of K
+simulator samples from the same (s, a), beside the same for K fresh simulator samples; a
+learned s' farther than r from all of them is "out of the simulator's support" (a move through
+a wall the world blocks, a jump the world never makes; a leak of exactly r sits on the
+boundary, so a radius below one move catches one-move leaks). Static dimensions
+(``state_kinds`` "static") must come out of f_T exactly as they went in.
 
-Likelihood: top-1 accuracy of l at ranking the true observation first among B candidates
-(the observations of B - 1 other held-out rows), and the true state first among B candidate
-states (what a particle filter needs), beside the exact model's; the same with hard, local
-candidates (states perturbed by N(0, r^2) and their simulated observations); and the rank
-(Spearman) and linear (Pearson) correlation between l and the exact log-likelihood over
-candidate states for each held-out observation.
+Likelihood: what the particle filter asks of l, for one observation o (of the true s', a), to
+rank candidate states: the true s' against B - 1 shuffled states (the next states of other
+held-out rows) and against B - 1 nearby states (at distance r, in random directions of the
+non-categorical dimensions); reported as top-1 (the true state scores strictly highest) and
+AUC (the chance that it outscores one candidate; 0.5 is chance). This needs no exact
+likelihood. Where the simulator has one (:func:`has_exact_likelihood`: its ``log_likelihood``,
+called once on one held-out row, does not raise ``NotImplementedError``), the same ranking
+with it is the reference, and the rank (Spearman) and linear (Pearson) correlations of l with
+it over each observation's candidates are reported; otherwise they are skipped with the reason.
 """
 
 from __future__ import annotations
 
-import math
 import time
 
 import torch
 
+from voila.belief import wrap_angle
 from voila.learning.data import Dataset
 from voila.learning.world_model import LearnedWorldModel
 from voila.pomdp import WorldModel, unchecked
+from voila.problems import Problem
 
 DEFAULT_STEPS = (1, 2, 5, 10, 25, 50, 100)
+NO_EXACT = ("the simulator's log_likelihood raises NotImplementedError (no exact likelihood): "
+            "comparisons with it are skipped")
 
 
 def energy_distance(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -46,6 +57,17 @@ def energy_distance(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return 2 * dxy - dxx - dyy
 
 
+def has_exact_likelihood(world: WorldModel, held: Dataset) -> bool:
+    """Whether ``world`` has an exact log-likelihood, checked once on one held-out row: False when
+    its ``log_likelihood`` raises ``NotImplementedError`` (a simulator that can only sample)."""
+    try:
+        with unchecked():
+            world.log_likelihood(held.next_states[:1].double(), held.actions[:1], held.observations[:1])
+    except NotImplementedError:
+        return False
+    return True
+
+
 def _repeat(x: torch.Tensor, k: int) -> torch.Tensor:
     return x.repeat_interleave(k, dim=0)
 
@@ -56,47 +78,48 @@ def _flat(o: torch.Tensor, image: bool) -> torch.Tensor:
 
 
 def _spearman(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Row-wise Spearman correlation of ``[M, B]`` matrices (ties broken by order)."""
+    """Row-wise Spearman correlation of ``[M, B]`` matrices (ties broken by order): ``-> [M]``."""
     ra = a.argsort(dim=1).argsort(dim=1).to(torch.float64)
     rb = b.argsort(dim=1).argsort(dim=1).to(torch.float64)
     return _pearson(ra, rb)
 
 
 def _pearson(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Row-wise Pearson correlation of ``[M, B]`` matrices: ``-> [M]``."""
     a = a.to(torch.float64) - a.to(torch.float64).mean(dim=1, keepdim=True)
     b = b.to(torch.float64) - b.to(torch.float64).mean(dim=1, keepdim=True)
     return (a * b).sum(1) / (a.norm(dim=1) * b.norm(dim=1)).clamp_min(1e-300)
 
 
-def sampler_distances(model: LearnedWorldModel, true: WorldModel, held: Dataset, kind: str, conditions: int,
+def _pick(held: Dataset, n: int, g: torch.Generator) -> torch.Tensor:
+    """Indices of ``min(n, len(held))`` distinct held-out rows: ``-> [n]``."""
+    return torch.randperm(len(held), generator=g)[:n]
+
+
+def sampler_distances(model: LearnedWorldModel, simulator: WorldModel, held: Dataset, kind: str, conditions: int,
                       samples: int, steps: tuple[int, ...], dtypes: dict[str, LearnedWorldModel], seed: int) -> dict:
     """Energy distances of one sampler ("transition" or "observation") at each ODE step count."""
     g = torch.Generator().manual_seed(seed)
-    pick = torch.randperm(len(held), generator=g)[:conditions]
+    pick = _pick(held, conditions, g)
     c = held.states[pick] if kind == "transition" else held.next_states[pick]
     a = held.actions[pick]
     M, K = c.shape[0], samples
     cr, ar = _repeat(c, K), _repeat(a, K)
 
-    def draw(wm: WorldModel, dtype=torch.float32) -> tuple[torch.Tensor, float]:
-        t0 = time.perf_counter()
+    def draw(wm: WorldModel, dtype=torch.float32) -> torch.Tensor:
         with unchecked():
             if kind == "transition":
                 out = wm.sample_next_states(cr.to(dtype), ar, generator=g)
             else:
                 out = wm.sample_observations(cr.to(dtype), ar, generator=g)
-        return _flat(out, model.image).reshape(M, K, -1), time.perf_counter() - t0
+        return _flat(out, model.image).reshape(M, K, -1)
 
-    sim_a, _ = draw(true, torch.float64)
-    sim_b, _ = draw(true, torch.float64)
+    sim_a, sim_b = draw(simulator, torch.float64), draw(simulator, torch.float64)
     result = {"conditions": M, "samples_per_condition": K,
               "simulator_floor": float(energy_distance(sim_a, sim_b).mean())}
     for name, wm in dtypes.items():
-        result[f"distilled_{name}"] = float(energy_distance(draw(wm)[0], sim_a).mean())
-    diff = {}
-    for n in steps:
-        x, t = draw(model.with_sampler("diffusion", n))
-        diff[str(n)] = float(energy_distance(x, sim_a).mean())
+        result[f"distilled_{name}"] = float(energy_distance(draw(wm), sim_a).mean())
+    diff = {str(n): float(energy_distance(draw(model.with_sampler("diffusion", n)), sim_a).mean()) for n in steps}
     result["diffusion_by_ode_steps"] = diff
     best = min(diff.values())
     # the fewest ODE steps whose distance is within 10% (or the floor's noise) of the best step count
@@ -105,113 +128,189 @@ def sampler_distances(model: LearnedWorldModel, true: WorldModel, held: Dataset,
     result["diffusion_at_needed_steps"] = diff[str(result["ode_steps_needed"])]
     result["distilled_over_diffusion"] = result["distilled_float32"] / max(result["diffusion_at_needed_steps"], 1e-12)
     result["distilled_over_best_diffusion"] = result["distilled_float32"] / max(best, 1e-12)
+    units = "state units" if kind == "transition" else "pixels in [0, 1]" if model.image else "observation units"
+    result["about"] = {
+        "simulator_floor": f"energy distance ({units}) of the simulator to an independent simulator sample",
+        "distilled_float32": f"energy distance ({units}) of the one-step (distilled) sampler to the simulator",
+        "diffusion_by_ode_steps": f"ODE steps -> energy distance ({units}) of the diffusion sampler to the simulator",
+        "ode_steps_needed": "the fewest ODE steps within 10% (or twice the floor) of the best step count",
+        "distilled_over_diffusion": "ratio (1 = as good) of the distilled to the diffusion sampler at ode_steps_needed",
+    }
     return result
 
 
-def blocked_moves(model: WorldModel, held: Dataset, samples: int, seed: int) -> dict:
-    """The share of ``model``'s transition samples that move where the world was blocked (see the
-    module docstring): ``{"rows", "samples_per_row", "leak", "leak_by_action"}``; ``leak`` is NaN
-    without blocked rows."""
+def _state_distances(x: torch.Tensor, y: torch.Tensor, kinds: tuple[str, ...]) -> torch.Tensor:
+    """Euclidean distances (angles wrapped) between ``x [M, K, S]`` and ``y [M, K', S]``: ``-> [M, K, K']``."""
+    angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
+    if not angles:
+        return torch.cdist(x, y)
+    diff = x[:, :, None] - y[:, None]
+    diff[..., angles] = wrap_angle(diff[..., angles])
+    return diff.norm(dim=-1)
+
+
+def transition_support(model: WorldModel, simulator: WorldModel, held: Dataset, kinds: tuple[str, ...],
+                       radii: tuple[float, ...], conditions: int, samples: int, seed: int,
+                       action_names: tuple[str, ...] = ()) -> dict:
+    """Whether ``model``'s next states lie where the simulator's do (see the module docstring):
+    ``conditions`` held-out (s, a), ``samples`` = K draws of each sampler per condition.
+
+    ``out_of_support[r]``: the share of learned s' farther than r from every one of K simulator
+    s' of the same (s, a), beside the share of K fresh simulator s' (the floor: 0 for
+    deterministic worlds, small for stochastic ones at a sensible r). ``static_dims``: whether
+    f_T left each static dimension exactly as it was.
+    """
     g = torch.Generator().manual_seed(seed)
-    s, a = held.states.double(), held.actions
-    displacement = (held.next_states.double() - s).norm(dim=1)
-    num_actions = model.num_actions
-    typical = torch.stack([displacement[a == k].median() if bool((a == k).any()) else displacement.new_zeros(())
-                           for k in range(num_actions)])
-    blocked = (displacement == 0) & (typical.index_select(0, a) > 0)
-    rows = torch.nonzero(blocked).squeeze(1)
-    result = {"rows": int(rows.numel()), "samples_per_row": samples, "leak": math.nan, "leak_by_action": {}}
-    if rows.numel() == 0:
-        return result
-    c, ar = _repeat(s[rows], samples), _repeat(a[rows], samples)
+    pick = _pick(held, conditions, g)
+    s, a = held.states[pick], held.actions[pick]
+    M, K, S = s.shape[0], samples, s.shape[1]
+    sr, ar = _repeat(s, K), _repeat(a, K)
     with unchecked():
-        moved = (model.sample_next_states(c.to(torch.float32), ar, generator=g).double() - c).norm(dim=1)
-    leaks = (moved > 0.5 * typical.index_select(0, ar)).double()
-    result["leak"] = float(leaks.mean())
-    result["leak_by_action"] = {str(k): float(leaks[ar == k].mean()) for k in range(num_actions) if bool((ar == k).any())}
-    return result
+        sim = simulator.sample_next_states(sr.double(), ar, generator=g).reshape(M, K, S)
+        fresh = simulator.sample_next_states(sr.double(), ar, generator=g).reshape(M, K, S)
+        learned_f32 = model.sample_next_states(sr.float(), ar, generator=g)
+    learned = learned_f32.double().reshape(M, K, S)
+    nearest_learned = _state_distances(learned, sim, kinds).min(dim=2).values  # [M, K]
+    nearest_sim = _state_distances(fresh, sim, kinds).min(dim=2).values
+    out = {f"{r:g}": {"learned": float((nearest_learned > r).double().mean()),
+                    "simulator": float((nearest_sim > r).double().mean())} for r in radii}
+    r0 = min(radii)
+    by_action = {(action_names[k] if action_names else str(k)): float((nearest_learned[a == k] > r0).double().mean())
+                 for k in range(model.num_actions) if bool((a == k).any())}
+    static = [j for j, kind in enumerate(kinds) if kind == "static"]
+    return {
+        "conditions": M, "samples_per_condition": K, "radii": list(radii),
+        "out_of_support": out,
+        "out_of_support_by_action": {"radius": r0, "learned": by_action},
+        "nearest_distance_median": {"learned": float(nearest_learned.median()),
+                                    "simulator": float(nearest_sim.median())},
+        "static_dims": _static_dims(static, sr, learned_f32, sim.reshape(M * K, S)),
+        "about": {
+            "out_of_support": "radius r (state units) -> share in [0, 1] of next states farther than r from every "
+                              "simulator sample of the same (s, a): of the learned f_T's, and of fresh simulator "
+                              "samples (the floor)",
+            "out_of_support_by_action": "the learned share at the smallest radius, per action name",
+            "nearest_distance_median": "median distance (state units) from a next state to its nearest simulator "
+                                       "sample of the same (s, a): learned vs fresh simulator samples",
+            "static_dims": "whether f_T copies every static state dimension exactly (max change in state units)",
+        },
+    }
 
 
-def likelihood_quality(model: LearnedWorldModel, true: WorldModel, held: Dataset, candidates: int, groups: int,
-                       local_radius: float, seed: int) -> dict:
-    """Top-1 of l vs the exact likelihood (random and local candidates) and correlation with it."""
-    g = torch.Generator().manual_seed(seed + 1)
-    B, G = candidates, groups
-    pick = torch.randperm(len(held), generator=g)[: G * B]
-    G = pick.numel() // B
-    pick = pick[: G * B].reshape(G, B)
-    s2, a, o = held.next_states[pick], held.actions[pick], held.observations[pick]  # [G, B, ...]
-    S = s2.shape[-1]
-    obs_shape = tuple(o.shape[2:])
+def _static_dims(static: list[int], states: torch.Tensor, learned: torch.Tensor, sim: torch.Tensor) -> dict:
+    """Whether next states ``learned`` / ``sim [N, S]`` keep the ``static`` dimensions of ``states [N, S]``."""
+    if not static:
+        return {"dims": [], "note": "the problem has no static state dimension"}
+    change = (learned[:, static] - states[:, static].to(learned.dtype)).abs()
+    return {"dims": static,
+            "exactly_preserved": bool((change == 0).all()),
+            "max_abs_change": float(change.max()),
+            "share_of_samples_changed": float((change > 0).any(dim=1).double().mean()),
+            "simulator_exactly_preserved": bool((sim[:, static] == states[:, static].double()).all())}
 
-    def scores(wm: WorldModel, s_: torch.Tensor, a_: torch.Tensor, o_: torch.Tensor) -> torch.Tensor:
-        with unchecked():
-            return wm.log_likelihood(s_.reshape(-1, S), a_.reshape(-1), o_.reshape(-1, *obs_shape)).reshape(s_.shape[:-1])
 
-    def pairs(wm):
-        # L[g, i, j] = l(s'_gi, a_gi, o_gj)
-        si = s2[:, :, None].expand(G, B, B, S)
-        ai = a[:, :, None].expand(G, B, B)
-        oj = o[:, None].expand(G, B, B, *obs_shape)
-        return scores(wm, si.to(torch.float64 if wm is true else torch.float32), ai, oj)
-
-    out = {"candidates": B, "groups": G}
-    for name, wm in (("learned", model), ("exact", true)):
-        L = pairs(wm)
-        eye = torch.arange(B)
-        out[f"top1_observation_{name}"] = float((L.argmax(dim=2) == eye).double().mean())  # true o among B obs
-        out[f"top1_state_{name}"] = float((L.argmax(dim=1) == eye).double().mean())  # true s' among B states
-    # local (hard) candidates: B - 1 states near the true one, their simulated observations
-    GL = min(len(held), 8 * G)
-    lp = torch.randperm(len(held), generator=g)[:GL]
-    s_true, a_true, o_true = held.next_states[lp], held.actions[lp], held.observations[lp]
-    noise = local_radius * torch.randn(GL, B, S, generator=g)
-    noise[:, 0] = 0
-    s_loc = s_true[:, None] + noise
-    a_loc = a_true[:, None].expand(GL, B)
-    with unchecked():
-        o_loc = true.sample_observations(s_loc.reshape(-1, S).double(), a_loc.reshape(-1), generator=g)
-    o_loc = o_loc.to(o.dtype).reshape(GL, B, *obs_shape)
-    o_loc[:, 0] = o_true
-    for name, wm in (("learned", model), ("exact", true)):
-        s_f = s_loc.to(torch.float64 if wm is true else torch.float32)
-        by_state = scores(wm, s_f, a_loc, o_true[:, None].expand(GL, B, *obs_shape))  # l(s_loc_j, a, o_true)
-        by_obs = scores(wm, s_f[:, :1].expand(GL, B, S), a_loc, o_loc)  # l(s_true, a, o_loc_j)
-        out[f"local_top1_state_{name}"] = float((by_state.argmax(dim=1) == 0).double().mean())
-        out[f"local_top1_observation_{name}"] = float((by_obs.argmax(dim=1) == 0).double().mean())
-        if name == "learned":
-            learned_local = by_state
-        else:
-            exact_local = by_state
-    out["local_groups"] = GL
-    out["local_radius"] = local_radius
-    # correlation with the exact log-likelihood over candidate states for one observation
-    learned_rand = pairs(model).transpose(1, 2)  # [G, j=obs, i=state] -> per observation, over states
-    exact_rand = pairs(true).transpose(1, 2)
-    out["spearman_random_states"] = float(_spearman(learned_rand.reshape(-1, B), exact_rand.reshape(-1, B)).mean())
-    out["spearman_local_states"] = float(_spearman(learned_local, exact_local).mean())
-    out["pearson_local_states"] = float(_pearson(learned_local, exact_local).mean())
+def nearby_states(states: torch.Tensor, kinds: tuple[str, ...], radius: float, count: int,
+                  generator: torch.Generator) -> torch.Tensor:
+    """``count`` states at distance ``radius`` from each of ``states [M, S]``, in uniformly random
+    directions of the non-categorical dimensions (angles wrapped): ``-> [M, count, S]``."""
+    movable = torch.tensor([kind != "categorical" for kind in kinds], dtype=states.dtype)
+    u = torch.randn(states.shape[0], count, states.shape[1], generator=generator, dtype=states.dtype) * movable
+    out = states[:, None] + radius * u / u.norm(dim=2, keepdim=True).clamp_min(1e-12)
+    angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
+    if angles:
+        out[..., angles] = wrap_angle(out[..., angles])
     return out
 
 
-def assess(model: LearnedWorldModel, true: WorldModel, held: Dataset, conditions: int = 200, samples: int = 64,
-           steps: tuple[int, ...] = DEFAULT_STEPS, candidates: int = 64, groups: int = 32,
-           local_radius: float = 0.05, seed: int = 0, bf16_model: LearnedWorldModel | None = None) -> dict:
-    """Everything ``voila assess`` reports (see the module docstring)."""
-    t0 = time.perf_counter()
-    dtypes = {"float32": model}
-    if bf16_model is not None:
-        dtypes["bfloat16"] = bf16_model
-    report = {
-        "distance": "energy distance, Euclidean norm: 2E|X-Y| - E|X-X'| - E|Y-Y'| (U-statistics), mean over conditions",
-        "transition": sampler_distances(model, true, held, "transition", conditions, samples, steps, dtypes, seed),
-        "observation": sampler_distances(model, true, held, "observation", conditions, samples, steps, dtypes, seed + 7),
-        "likelihood": likelihood_quality(model, true, held, candidates, groups, local_radius, seed),
-        "blocked_moves": blocked_moves(model, held, samples, seed + 11),
+def _ranking(scores: torch.Tensor) -> dict:
+    """Top-1 and AUC of the true state (column 0) among the candidates of ``scores [M, B]``."""
+    true, others = scores[:, :1], scores[:, 1:]
+    return {"top1": float((others < true).all(dim=1).double().mean()),
+            "auc": float(((others < true).double() + 0.5 * (others == true).double()).mean())}
+
+
+def likelihood_ranking(scorers: dict[str, WorldModel], held: Dataset, kinds: tuple[str, ...],
+                       radii: tuple[float, ...], candidates: int, observations: int, exact: str | None,
+                       seed: int) -> dict:
+    """How each scorer ranks the true state among B candidates per held-out observation (see the
+    module docstring); ``exact`` names the scorer that is the exact likelihood (None: there is none).
+
+    Scorers' states are float32, the exact one's float64.
+    """
+    g = torch.Generator().manual_seed(seed)
+    B = candidates
+    pick = _pick(held, observations, g)
+    M = pick.numel()
+    if M < B:
+        raise ValueError(f"the likelihood ranking needs at least B={B} held-out rows, got {M}; "
+                         f"pass a smaller --candidates or hold out more data")
+    s2, a, o = held.next_states[pick], held.actions[pick], held.observations[pick]
+    S, obs_shape = s2.shape[1], tuple(o.shape[1:])
+    # shuffled: the true state, then the next states of B - 1 other picked rows (rotations of the pick)
+    shuffled = s2[(torch.arange(M)[:, None] + torch.arange(B)) % M]  # [M, B, S], column 0 = the true s'
+    sets = {"shuffled": shuffled}
+    for r in radii:
+        near = nearby_states(s2.double(), kinds, r, B - 1, g).to(s2.dtype)
+        sets[f"nearby_{r:g}"] = torch.cat([s2[:, None], near], dim=1)
+
+    def score(wm: WorldModel, states: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+        with unchecked():
+            return wm.log_likelihood(states.reshape(-1, S).to(dtype), _repeat(a, B),
+                                     _repeat(o, B).reshape(-1, *obs_shape)).reshape(M, B)
+
+    scores = {name: {k: score(wm, st, torch.float64 if name == exact else torch.float32) for k, st in sets.items()}
+              for name, wm in scorers.items()}
+    out = {"candidates": B, "observations": M, "radii": list(radii)}
+    for k in sets:
+        out[k] = {name: _ranking(scores[name][k]) for name in scorers}
+    if exact is None:
+        out["exact_comparisons"] = NO_EXACT
+    else:
+        for name in scorers:
+            if name != exact:
+                out[f"spearman_{name}_vs_exact"] = {k: float(_spearman(scores[name][k], scores[exact][k]).mean())
+                                                    for k in sets}
+                out[f"pearson_{name}_vs_exact"] = {k: float(_pearson(scores[name][k], scores[exact][k]).mean())
+                                                   for k in sets if k != "shuffled"}
+    out["about"] = {
+        "shuffled / nearby_r": "scorer -> ranking of the true s' among B candidate states for one observation: "
+                               "B - 1 next states of other held-out rows / B - 1 states at distance r (state units)",
+        "top1": "share in [0, 1] of observations whose true state scores strictly highest",
+        "auc": "chance in [0, 1] that the true state outscores one candidate (ties count 1/2; 0.5 = chance)",
+        "exact": "the simulator's exact log-likelihood: what the ranking can reach with these candidates",
+        "spearman / pearson": "mean over observations of the rank / linear correlation of l with the exact "
+                              "log-likelihood over the observation's candidates (1 = the same order / shape)",
     }
-    if bf16_model is not None:
-        report["likelihood_bfloat16"] = likelihood_quality(bf16_model, true, held, candidates, groups, local_radius, seed)
-    report["assess_time_s"] = round(time.perf_counter() - t0, 3)
-    report["held_out_rows"] = len(held)
-    report["note_nan"] = bool(any(isinstance(v, float) and math.isnan(v) for v in report["transition"].values()))
-    return report
+    return out
+
+
+def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions: int = 200, samples: int = 64,
+           steps: tuple[int, ...] = DEFAULT_STEPS, candidates: int = 64, observations: int = 2048, seed: int = 0,
+           bf16_model: LearnedWorldModel | None = None) -> dict:
+    """Everything ``voila assess`` reports (see the module docstring), against ``problem.simulator``
+    with ``problem.spec``'s radii and state kinds."""
+    t0 = time.perf_counter()
+    spec, simulator = problem.spec, problem.simulator
+    kinds, radii = tuple(spec.state_kinds), tuple(spec.assess_radii)
+    if not radii:
+        raise ValueError(f"{spec.name}: assess_radii is empty; give the ProblemSpec at least one radius (state units)")
+    dtypes = {"float32": model} | ({"bfloat16": bf16_model} if bf16_model is not None else {})
+    scorers = {f"learned_{name}": wm for name, wm in dtypes.items()}
+    exact = None
+    if has_exact_likelihood(simulator, held):
+        exact = "exact"
+        scorers["exact"] = simulator
+    return {
+        "problem": spec.name,
+        "split": problem.split,
+        "held_out_rows": len(held),
+        "units": "distances in the problem's state (or observation) units; shares and AUCs in [0, 1]",
+        "distance": "energy distance, Euclidean norm: 2E|X-Y| - E|X-X'| - E|Y-Y'| (U-statistics), mean over conditions",
+        "transition": sampler_distances(model, simulator, held, "transition", conditions, samples, steps, dtypes, seed),
+        "observation": sampler_distances(model, simulator, held, "observation", conditions, samples, steps, dtypes,
+                                         seed + 7),
+        "transition_support": transition_support(model, simulator, held, kinds, radii, conditions, samples, seed + 11,
+                                                 spec.action_names),
+        "likelihood": likelihood_ranking(scorers, held, kinds, radii, candidates, observations, exact, seed + 1),
+        "assess_time_s": round(time.perf_counter() - t0, 3),
+    }

@@ -1,0 +1,183 @@
+"""`voila assess` on FloorPositioning and on a problem whose simulator can only sample; the support,
+static-dimension and ranking checks against models known to be wrong."""
+
+import dataclasses
+import json
+
+import gymnasium as gym
+import pytest
+import torch
+
+import voila
+from voila.cli import main
+from voila.learning import FAST, load_world_model, train_world_model
+from voila.learning.assess import (NO_EXACT, assess, has_exact_likelihood, likelihood_ranking, nearby_states,
+                                   transition_support)
+from voila.learning.data import collect_problem
+from voila.pomdp import WorldModel
+from voila.problems import REGISTRY, register
+
+import toy_problem
+
+TINY = {
+    k: {"width": 32, "num_layers": 2, "steps": 40, "batch_size": 64, "warmup_steps": 5}
+    for k in ("transition_diffusion", "transition_distilled", "observation_diffusion", "observation_distilled")
+} | {"likelihood": {"width": 32, "num_layers": 2, "steps": 20, "batch_size": 32, "warmup_steps": 5},
+     "distill_ode_steps": 3, "distill_targets_per_row": 1}
+SMALL = {"conditions": 20, "samples": 8, "steps": (1, 3), "candidates": 8, "observations": 64}
+
+
+class SamplesOnly(toy_problem.CorridorWorld):
+    """The corridor's simulator without an exact likelihood."""
+
+    def log_likelihood(self, next_states, actions, observations):
+        raise NotImplementedError("this simulator can only sample")
+
+
+class Shifted(WorldModel):
+    """``world`` with ``shift [S]`` added to every next state (a deliberately wrong f_T)."""
+
+    def __init__(self, world: WorldModel, shift: tuple[float, ...]):
+        self.world, self.shift = world, torch.tensor(shift)
+        self.state_dim, self.obs_shape, self.num_actions = world.state_dim, world.obs_shape, world.num_actions
+
+    def sample_next_states(self, states, actions, generator=None):
+        return self.world.sample_next_states(states, actions, generator) + self.shift.to(states.dtype)
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return self.world.sample_observations(next_states, actions, generator)
+
+    def log_likelihood(self, next_states, actions, observations):
+        return self.world.log_likelihood(next_states, actions, observations)
+
+
+class Flat(Shifted):
+    """A likelihood that cannot tell states apart."""
+
+    def log_likelihood(self, next_states, actions, observations):
+        return torch.zeros(next_states.shape[0])
+
+
+@pytest.fixture(scope="module")
+def samples_only():
+    """The corridor registered with a samples-only simulator (removed again afterwards)."""
+    spec = dataclasses.replace(toy_problem.SPEC, name="toy-corridor-samples-only",
+                               env_id="voila/ToyCorridorSamplesOnly-v0", make_world=SamplesOnly)
+    register(spec, replace=True)
+    yield spec.name
+    REGISTRY.pop(spec.name)
+    gym.registry.pop(spec.env_id)
+
+
+@pytest.fixture(scope="module")
+def toy_data(samples_only):
+    """Transitions in the corridor (the same world, sampled by the samples-only simulator)."""
+    return collect_problem(voila.make(samples_only, split="train"), 800, seed=3)
+
+
+@pytest.fixture(scope="module")
+def fp_data():
+    return collect_problem(voila.make("floor-positioning"), 3000, seed=2)
+
+
+def test_assess_floor_positioning_compares_with_the_exact_likelihood(fp_data, tmp_path):
+    problem, data = voila.make("floor-positioning"), fp_data
+    cfg = FAST.override(TINY)
+    train_world_model(data, tmp_path, cfg)
+    _, held = data.split(cfg.holdout_fraction, cfg.seed)
+    model = load_world_model(tmp_path, diffusion=True)
+    rep = assess(model, problem, held, bf16_model=load_world_model(tmp_path, dtype="bfloat16"), **SMALL)
+    json.dumps(rep)  # a plain JSON report
+    lik = rep["likelihood"]
+    assert set(lik["shuffled"]) == {"learned_float32", "learned_bfloat16", "exact"} and "exact_comparisons" not in lik
+    assert lik["shuffled"]["exact"]["auc"] > 0.95 and lik["nearby_0.05"]["exact"]["auc"] > 0.95
+    assert set(lik["spearman_learned_float32_vs_exact"]) == {"shuffled", "nearby_0.025", "nearby_0.05"}
+    assert -1 <= lik["pearson_learned_bfloat16_vs_exact"]["nearby_0.05"] <= 1
+    support = rep["transition_support"]
+    assert support["radii"] == list(problem.spec.assess_radii) and support["out_of_support"]["0.05"]["simulator"] == 0.0  # deterministic
+    assert 0 <= support["out_of_support"]["0.05"]["learned"] <= 1
+    assert set(support["out_of_support_by_action"]["learned"]) <= set(problem.spec.action_names)
+    assert support["static_dims"]["dims"] == []
+    assert rep["transition"]["simulator_floor"] == 0.0 and "about" in rep["transition"]
+
+
+def test_assess_command_without_an_exact_likelihood(samples_only, tmp_path):
+    assert main(["collect", samples_only, "--transitions", "1000", "--seed", "1", "--out", str(tmp_path / "d")]) == 0
+    assert main(["train", samples_only, "--data", str(tmp_path / "d"), "--out", str(tmp_path / "m"),
+                 "--override", json.dumps(TINY)]) == 0
+    path = tmp_path / "assess.json"
+    assert main(["assess", str(tmp_path / "m"), "--conditions", "10", "--samples", "8", "--ode-steps", "1,3",
+                 "--candidates", "8", "--observations", "40", "--json", str(path)]) == 0
+    rep = json.loads(path.read_text())
+    assert rep["problem"] == samples_only and rep["split"] == "train"
+    lik = rep["likelihood"]
+    assert lik["exact_comparisons"] == NO_EXACT and "NotImplementedError" in NO_EXACT
+    assert set(lik["shuffled"]) == set(lik["nearby_0.1"]) == {"learned_float32", "learned_bfloat16"}
+    assert not [k for k in lik if "vs_exact" in k]
+    assert 0 <= lik["shuffled"]["learned_float32"]["auc"] <= 1
+    static = rep["transition_support"]["static_dims"]
+    assert static["dims"] == [1] and static["simulator_exactly_preserved"] is True
+    assert static["exactly_preserved"] == (static["max_abs_change"] == 0.0)
+
+
+def test_has_exact_likelihood(toy_data):
+    assert has_exact_likelihood(toy_problem.CorridorWorld(), toy_data)
+    assert not has_exact_likelihood(SamplesOnly(), toy_data)
+
+
+def test_out_of_support_flags_a_shifted_model_not_the_simulator(toy_data):
+    sim = toy_problem.CorridorWorld()
+
+    def check(model):
+        return transition_support(model, sim, toy_data, toy_problem.SPEC.state_kinds, (0.1,), conditions=50,
+                                  samples=16, seed=0, action_names=toy_problem.SPEC.action_names)
+
+    itself, shifted, drifting = check(sim), check(Shifted(sim, (0.5, 0.0))), check(Shifted(sim, (0.0, 1e-3)))
+    assert itself["out_of_support"]["0.1"] == {"learned": 0.0, "simulator": 0.0}
+    assert itself["static_dims"]["exactly_preserved"] and itself["static_dims"]["simulator_exactly_preserved"]
+    assert shifted["out_of_support"]["0.1"]["learned"] == 1.0 and shifted["static_dims"]["exactly_preserved"]
+    assert set(shifted["out_of_support_by_action"]["learned"].values()) == {1.0}
+    assert shifted["nearest_distance_median"]["learned"] > 0.4 > 0.05 > itself["nearest_distance_median"]["learned"]
+    # a tiny drift stays within the support, but a static dimension that moves at all is reported
+    assert drifting["out_of_support"]["0.1"]["learned"] == 0.0
+    assert not drifting["static_dims"]["exactly_preserved"] and drifting["static_dims"]["share_of_samples_changed"] == 1
+
+
+def test_out_of_support_flags_moves_through_walls(fp_data):
+    """On FloorPositioning's blocked moves (the state stayed, the action was not STAY): the simulator
+    lets none through, a world without walls all of them (half a step: a one-step leak is > 0.025)."""
+    from voila.envs.floor_positioning import STAY, FloorPositioningWorld, attempted_moves, columns
+
+    class NoWalls(FloorPositioningWorld):
+        def sample_next_states(self, states, actions, generator=None):
+            return torch.stack(attempted_moves(*columns(states), actions), dim=1)
+
+    blocked = fp_data.subset(torch.nonzero((fp_data.next_states == fp_data.states).all(dim=1)
+                                           & (fp_data.actions != STAY)).squeeze(1))
+    sim, kinds = FloorPositioningWorld(), ("continuous", "continuous")
+    assert len(blocked) > 20
+    for world, share in ((sim, 0.0), (NoWalls(), 1.0)):
+        rep = transition_support(world, sim, blocked, kinds, (0.025,), conditions=len(blocked), samples=2, seed=0)
+        assert rep["out_of_support"]["0.025"] == {"learned": share, "simulator": 0.0}
+
+
+def test_likelihood_ranking_tells_a_flat_likelihood_from_the_exact_one(toy_data):
+    sim = toy_problem.CorridorWorld()
+    rep = likelihood_ranking({"flat": Flat(sim, (0.0, 0.0)), "exact": sim}, toy_data, toy_problem.SPEC.state_kinds,
+                             (0.1, 0.5), candidates=16, observations=200, exact="exact", seed=0)
+    for k in ("shuffled", "nearby_0.1", "nearby_0.5"):
+        assert rep[k]["flat"] == {"top1": 0.0, "auc": 0.5}
+    assert rep["shuffled"]["exact"]["auc"] > 0.8
+    assert rep["nearby_0.5"]["exact"]["auc"] > rep["nearby_0.1"]["exact"]["auc"]  # farther states: easier to tell
+    assert rep["pearson_flat_vs_exact"]["nearby_0.1"] == 0.0
+
+
+def test_nearby_states_lie_at_the_radius_in_the_movable_dimensions():
+    states = torch.tensor([[0.0, 3.1, 2.0, 1.0]], dtype=torch.float64)
+    kinds = ("continuous", "angle", "categorical", "static")
+    near = nearby_states(states, kinds, 0.2, 500, torch.Generator().manual_seed(0))[0]  # [500, 4]
+    diff = near - states
+    diff[:, 1] = torch.remainder(diff[:, 1] + torch.pi, 2 * torch.pi) - torch.pi
+    assert torch.allclose(diff.norm(dim=1), torch.full((500,), 0.2, dtype=torch.float64))
+    assert bool((near[:, 2] == 2.0).all()) and bool((near[:, 1] < torch.pi).all())
+    assert bool((near[:, 1] < 0).any())  # some wrapped past pi

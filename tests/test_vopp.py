@@ -336,7 +336,7 @@ def test_minimum_leaf_estimate_makes_looking_pay(seed):
 # --- input errors ---------------------------------------------------------------------------------
 def test_bad_inputs_raise_clear_errors():
     problem = voila.make("floor-positioning")
-    planner = voila.VOPP(problem.task, problem.world_model, voila.VOPPConfig(num_parallel_sims=64))
+    planner = voila.VOPP(problem.task, problem.true_model, voila.VOPPConfig(num_parallel_sims=64))
     belief = problem.initial_belief(16)
     with pytest.raises(ValueError, match="state_dim"):
         planner.plan(ParticleBelief(torch.zeros(4, 3)), 0.1)
@@ -353,7 +353,7 @@ def test_bad_inputs_raise_clear_errors():
 def test_floor_positioning_plan_reports_search_numbers():
     problem = voila.make("floor-positioning")
     config = voila.VOPPConfig(num_parallel_sims=512, max_depth=8, max_simulations=512 * 4)
-    planner = voila.VOPP(problem.task, problem.world_model, config)
+    planner = voila.VOPP(problem.task, problem.true_model, config)
     action, info = planner.plan(problem.initial_belief(200, generator=torch.Generator().manual_seed(0)), 30.0)
     assert 0 <= action < 9 and isinstance(action, int)
     assert info["simulations"] == 512 * 4 and info["iterations"] == 4
@@ -367,7 +367,7 @@ def test_floor_positioning_plan_reports_search_numbers():
 def floor_positioning_tree(config: voila.VOPPConfig, seed: int):
     """The tree of one FloorPositioning plan from 500 particles of the initial belief."""
     problem = voila.make("floor-positioning")
-    planner = voila.VOPP(problem.task, problem.world_model, config)
+    planner = voila.VOPP(problem.task, problem.true_model, config)
     planner.plan(problem.initial_belief(500, generator=torch.Generator().manual_seed(seed)), 30.0)
     return planner.tree
 
@@ -458,7 +458,7 @@ def test_cli_planner_options_reach_the_planner_and_its_log(tmp_path, capsys):
     assert options["leaf_estimate"] == "mean_minus_sd" and options["k_o"] == 2 and options["gamma"] is None
     capsys.readouterr()
     assert main(args[:-6] + ["--planner-option", "bogus=1"]) == 2
-    assert "unknown option 'bogus' of the 'vopp' planner; known: eta" in capsys.readouterr().err
+    assert "unknown --planner-option 'bogus' of VOPPConfig; known: eta" in capsys.readouterr().err
     assert main(args[:-6] + ["--planner-option", "eta"]) == 2
     assert "takes KEY=VALUE" in capsys.readouterr().err
     assert main(args[:-6] + ["--planner-option", "partial_value=hard"]) == 2

@@ -39,11 +39,6 @@ def unchecked() -> Iterator[None]:
         _VALUE_CHECKS = previous
 
 
-def value_checks_enabled() -> bool:
-    """Whether the value checks run (False inside :func:`unchecked`)."""
-    return _VALUE_CHECKS
-
-
 def check_states(states: torch.Tensor, state_dim: int, name: str = "states") -> None:
     """Check that ``states`` is a finite float tensor ``[B, state_dim]``."""
     if not isinstance(states, torch.Tensor):

@@ -14,12 +14,14 @@ load, the CPU-time rates much less. ``--workers 2`` measures VOPP's root paralle
 single-threaded tree per process, ``VOPPConfig.num_workers``); ``--profile`` always profiles one
 single-process plan. A *simulation step* is one
 world-model transition taken inside the search (tree descent and rollout alike): VOPP reports
-it in ``info["sim_steps"]``; for POMCP the pomdp_py transition model below counts its calls.
+it in ``info["sim_steps"]``; for POMCP the port's transition model counts its calls.
 
-The reference is pomdp_py's POMCP (a Cython implementation; ``pip install voila[bench]``) on
-FloorPositioning written for pomdp_py here, a scalar pure-Python port of
-``voila.envs.floor_positioning`` (same walls, goals, rewards, noise; reaching the true goal leads
-to an absorbing terminal state). POMCP searches to ``--pomcp-depth`` with random rollouts.
+The reference is pomdp_py's POMCP (a Cython implementation; ``pip install voila[bench]``) on the
+problem's pomdp_py port, the ``"module:function"`` in its spec's ``planning_reference``:
+``function(pomdp_py, task) -> (make_agent, transition)``, ``make_agent(particles)`` a
+``pomdp_py.Agent`` believing the list of state vectors ``particles``, ``transition`` the agents'
+transition model, whose ``steps`` counts its calls. A problem without a port runs with
+``--no-reference``. POMCP searches to ``--pomcp-depth`` with random rollouts.
 """
 
 from __future__ import annotations
@@ -32,9 +34,8 @@ from dataclasses import asdict, replace
 
 import torch
 
-from voila.envs import floor_positioning as fp
 from voila.planning.vopp import VOPP, VOPPConfig
-from voila.problems import make
+from voila.problems import DEFAULT_PROBLEM, load_reference, make
 
 
 def _import_pomdp_py():
@@ -48,123 +49,18 @@ def _import_pomdp_py():
     return pomdp_py
 
 
-def _pomdp_py_floor_positioning(pomdp_py, task: fp.FloorPositioningTask):
-    """FloorPositioning as pomdp_py model classes; returns (make_agent, transition_model)."""
-
-    class State(pomdp_py.State):
-        def __init__(self, x: float, y: float, done: bool = False):
-            self.x, self.y, self.done = x, y, done
-
-        def __deepcopy__(self, memo):  # immutable: POMCP deep-copies the root belief
-            return self
-
-        def __hash__(self):
-            return hash((self.x, self.y, self.done))
-
-        def __eq__(self, other):
-            return isinstance(other, State) and (self.x, self.y, self.done) == (other.x, other.y, other.done)
-
-    class Action(pomdp_py.Action):
-        def __init__(self, k: int):
-            self.k = k
-            self.dx, self.dy = fp.STEP * ((k % 3) - 1), fp.STEP * ((k // 3) - 1)
-
-        def __hash__(self):
-            return self.k
-
-        def __eq__(self, other):
-            return isinstance(other, Action) and self.k == other.k
-
-    class Observation(pomdp_py.Observation):
-        def __init__(self, readings: tuple[float, ...]):
-            self.readings = readings
-
-        def __hash__(self):
-            return hash(self.readings)
-
-        def __eq__(self, other):
-            return isinstance(other, Observation) and self.readings == other.readings
-
-    actions = [Action(k) for k in range(fp.NUM_ACTIONS)]
-
-    def in_goal(x: float, y: float, lower: bool, goals) -> bool:
-        gx, gy = goals[0] if lower else goals[1]
-        return (x - gx) ** 2 + (y - gy) ** 2 + fp.GOAL_EPS <= fp.GOAL_RADIUS_SQ
-
-    def move(s: State, a: Action) -> tuple[float, float]:
-        nx, ny = s.x + a.dx, s.y + a.dy
-        mid = fp.MIDDLE_WALL_Y
-        blocked = nx < 0 or nx > fp.ARENA_WIDTH or ny < 0 or ny > fp.ARENA_HEIGHT
-        blocked = blocked or (s.y <= mid < ny) or (ny < mid <= s.y)
-        for wx, lo, hi in fp.SHORT_WALLS:
-            crosses = (s.x <= wx < nx) or (nx < wx <= s.x)
-            if crosses and (lo < s.y < hi or lo < ny < hi):
-                blocked = True
-        if blocked and not in_goal(nx, ny, s.y <= mid, fp.TRUE_GOALS):
-            return s.x, s.y
-        return nx, ny
-
-    class TransitionModel(pomdp_py.TransitionModel):
-        """Deterministic moves; counts its calls (the simulation steps)."""
-
-        def __init__(self):
-            self.steps = 0
-
-        def sample(self, state, action):
-            self.steps += 1
-            if state.done:
-                return state
-            x, y = move(state, action)
-            return State(x, y, in_goal(x, y, y <= fp.MIDDLE_WALL_Y, task.true_goals))
-
-    def readings(x: float, y: float) -> tuple[float, float, float, float]:
-        left, right = x, fp.ARENA_WIDTH - x
-        for wx, lo, hi in fp.SHORT_WALLS:
-            if lo < y < hi:
-                if x > wx:
-                    left = min(left, x - wx)
-                if x < wx:
-                    right = min(right, wx - x)
-        down, up = y, fp.ARENA_HEIGHT - y
-        if 0 < x < fp.ARENA_WIDTH:
-            if y > fp.MIDDLE_WALL_Y:
-                down = min(down, y - fp.MIDDLE_WALL_Y)
-            if y < fp.MIDDLE_WALL_Y:
-                up = min(up, fp.MIDDLE_WALL_Y - y)
-        return left, down, right, up
-
-    class ObservationModel(pomdp_py.ObservationModel):
-        def sample(self, next_state, action):
-            return Observation(tuple(r + random.gauss(0.0, fp.OBS_STD) for r in readings(next_state.x, next_state.y)))
-
-    class RewardModel(pomdp_py.RewardModel):
-        def sample(self, state, action, next_state):
-            if state.done:
-                return 0.0
-            if next_state.done:
-                return task.goal_reward
-            lower = state.y <= fp.MIDDLE_WALL_Y
-            ax, ay = state.x + action.dx, state.y + action.dy
-            entered = in_goal(ax, ay, lower, task.false_goals) and not in_goal(state.x, state.y, lower, task.false_goals)
-            return task.step_reward + (task.false_goal_reward if entered else 0.0)
-
-    class PolicyModel(pomdp_py.RolloutPolicy):
-        def sample(self, state):
-            return random.choice(actions)
-
-        def get_all_actions(self, state=None, history=None):
-            return actions
-
-        def rollout(self, state, history=None):
-            return random.choice(actions)
-
-    transition = TransitionModel()
-
-    def make_agent(particles: list[tuple[float, float]]):
-        belief = pomdp_py.Particles([State(x, y) for x, y in particles])
-        return pomdp_py.Agent(belief, PolicyModel(), transition, ObservationModel(), RewardModel())
-
-    return make_agent, transition
+def _reference_model(problem):
+    """pomdp_py and the problem's port from its spec's ``planning_reference``: ``-> (pomdp_py,
+    make_agent, transition)``; exits naming ``--no-reference`` where there is no port or no pomdp_py."""
+    reference = problem.spec.planning_reference
+    if reference is None:
+        raise SystemExit(
+            f"{problem.name} has no pomdp_py port for the POMCP reference (its spec's planning_reference "
+            "is None); pass --no-reference"
+        )
+    pomdp_py = _import_pomdp_py()
+    make_agent, transition = load_reference(reference)(pomdp_py, problem.task)
+    return pomdp_py, make_agent, transition
 
 
 def _median_of(runs: list[dict], key: str) -> float:
@@ -200,8 +96,8 @@ def run_vopp(problem, config: VOPPConfig, budget_s: float, runs: int, seed: int,
     """Median VOPP throughput over ``runs`` plans from b_0 (after one warm-up plan), with the
     problem's true model or ``world_model``; with a single process, ``model_time_share`` is the
     share of the plan's wall-clock time spent inside the world model's calls."""
-    timed = TimedWorldModel(world_model or problem.world_model) if config.num_workers == 1 else None
-    planner = VOPP(problem.task, timed or world_model or problem.world_model, config)
+    timed = TimedWorldModel(world_model or problem.true_model) if config.num_workers == 1 else None
+    planner = VOPP(problem.task, timed or world_model or problem.true_model, config)
     belief = problem.initial_belief(2000, generator=torch.Generator().manual_seed(seed))
     planner.plan(belief, budget_s)  # warm-up: allocations, first-call costs
     results = []
@@ -231,7 +127,7 @@ def profile_vopp(problem, config: VOPPConfig, budget_s: float, seed: int, top: i
     operators by self CPU time, each with its share of the profiled total and its call count."""
     from torch.profiler import ProfilerActivity, profile
 
-    planner = VOPP(problem.task, problem.world_model, config)
+    planner = VOPP(problem.task, problem.true_model, config)
     belief = problem.initial_belief(2000, generator=torch.Generator().manual_seed(seed))
     planner.plan(belief, budget_s)
     with profile(activities=[ProfilerActivity.CPU]) as prof:
@@ -245,9 +141,8 @@ def profile_vopp(problem, config: VOPPConfig, budget_s: float, seed: int, top: i
 
 def run_pomcp(problem, budget_s: float, runs: int, depth: int, seed: int) -> dict:
     """Median POMCP throughput over ``runs`` plans from b_0 (after one warm-up plan)."""
-    pomdp_py = _import_pomdp_py()
+    pomdp_py, make_agent, transition = _reference_model(problem)
     random.seed(seed)
-    make_agent, transition = _pomdp_py_floor_positioning(pomdp_py, problem.task)
     particles = problem.task.sample_initial_states(2000, generator=torch.Generator().manual_seed(seed)).tolist()
     results = []
     for run in range(runs + 1):
@@ -280,7 +175,10 @@ def register(bench_subparsers) -> None:
     parser = bench_subparsers.add_parser(
         "planner", help="VOPP search throughput at its defaults (then tuned settings) vs pomdp_py's POMCP (JSON)"
     )
-    parser.add_argument("--problem", default="floor-positioning", help="problem name (the reference needs floor-positioning)")
+    parser.add_argument(
+        "--problem", default=DEFAULT_PROBLEM,
+        help="problem name (the POMCP reference needs a pomdp_py port: its spec's planning_reference)",
+    )
     parser.add_argument("--model", default="true", help="'true' or a learned model directory (then no POMCP reference)")
     parser.add_argument("--budget", type=float, default=1.0, help="planning seconds per measured plan")
     parser.add_argument("--runs", type=int, default=5, help="measured plans per configuration (median reported)")
@@ -314,6 +212,9 @@ def run(args) -> None:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     problem = make(args.problem)
+    with_reference = not args.no_reference and args.model == "true"
+    if with_reference:
+        _reference_model(problem)  # before the VOPP runs: no port or no pomdp_py exits at once
     world_model = None
     if args.model != "true":
         from voila.experiments.evaluate import resolve_world_model
@@ -341,9 +242,7 @@ def run(args) -> None:
     }
     if args.profile:
         result["profile"] = profile_vopp(problem, replace(default, num_workers=1), args.budget, args.seed)
-    if not args.no_reference and args.model == "true":
-        if args.problem != "floor-positioning":
-            raise SystemExit("the pomdp_py reference exists for floor-positioning only; pass --no-reference")
+    if with_reference:
         pomcp = run_pomcp(problem, args.budget, args.runs, args.pomcp_depth, args.seed)
         result["reference"] = {"name": "pomdp_py POMCP", "max_depth": args.pomcp_depth, **pomcp}
         for row in results:

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Mapping
-from dataclasses import fields
 
+from voila.options import parse_options
 from voila.planning.base import Planner
 from voila.planning.greedy import GreedyConfig, GreedyPlanner
 from voila.planning.vopp import VOPP, VOPPConfig
@@ -35,19 +34,7 @@ def parse_planner_options(name: str, pairs: list[str]) -> dict:
         if pairs:
             raise ValueError(f"the {name!r} planner takes no --planner-option")
         return {}
-    known = [f.name for f in fields(PLANNER_CONFIGS[name]) if f.name not in _SET_ELSEWHERE and f.type != "torch.dtype"]
-    options = {}
-    for pair in pairs:
-        key, sep, text = pair.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--planner-option takes KEY=VALUE, got {pair!r}")
-        if key not in known:
-            raise ValueError(f"unknown option {key!r} of the {name!r} planner; known: {', '.join(known)}")
-        try:
-            options[key] = json.loads(text)
-        except json.JSONDecodeError:
-            options[key] = text
-    return options
+    return parse_options(PLANNER_CONFIGS[name], pairs, "--planner-option", _SET_ELSEWHERE)
 
 
 def make_planner(

@@ -14,36 +14,42 @@ different numbers of backups), so they are not what is combined. This is root pa
 as known from parallel MCTS: the trees are independent, so the wall-clock throughput adds up
 across cores without any locking.
 
-The workers are started once per (task, world model, number of workers) as fresh interpreters
-(``python -m voila.planning.worker``: fork is unsafe once OpenMP threads have started, and
-multiprocessing's spawn would re-run an unguarded main script), talk to the parent over a socket
-pair in pickles (trusted: both ends are this library), hold a copy of the task and the world
-model, and keep one VOPP per parent planner, so a planner's buffers are reused from one ``plan``
-call to the next as in a single process; a planner that is garbage-collected frees its workers'
-copies. :func:`shutdown_workers` stops every pool (also done at exit).
+The workers are started once per (task, world model, number of workers), each one a
+single-process :class:`concurrent.futures.ProcessPoolExecutor` (spawn start method: fork is unsafe
+once OpenMP threads have started). One executor per worker, rather than one pool of
+``num_workers``, keeps worker i's planner in one process from one ``plan`` call to the next: its
+buffers are reused and its random stream goes on, as in a single process, so a run with a fixed
+``max_simulations`` depends on its seed alone (a shared pool hands a call to whichever process is
+idle). Each process receives the task and the world model once, through the executor's
+initializer, and keeps one planner per parent planner (:mod:`voila.planning.worker`); a planner
+that is garbage-collected has its workers' copies freed at the pool's next ``plan``.
+:func:`shutdown_workers` stops every pool (also done at exit).
+
+As with any spawned process, a worker imports the parent's main module: a script that plans with
+``num_workers > 1`` must guard its entry point with ``if __name__ == "__main__":``, and the
+classes of the task and world model must be importable (defined at module level, in a module or
+in that script).
 """
 
 from __future__ import annotations
 
 import atexit
 import itertools
+import multiprocessing
 import os
 import pickle
-import socket
-import subprocess
-import sys
-import time
-import traceback
 import weakref
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import wait as wait_for
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
-from multiprocessing.connection import Connection
 
 import torch
 
 from voila.belief import ParticleBelief
+from voila.planning import worker
 
 _WORKER_SEED_STRIDE = 1_000_003  # worker i plans with seed + i * stride (CPU generators keep 32 bits of a seed)
-_POLL_S = 0.5  # how often a waiting parent checks that its workers are alive
 
 
 def worker_seed(seed: int, worker: int) -> int:
@@ -61,56 +67,13 @@ def combine_roots(q: torch.Tensor, visits: torch.Tensor) -> torch.Tensor:
     return torch.where(total > 0, weighted / total.clamp(min=1e-300), torch.nan)
 
 
-def _send(connection: Connection, message) -> None:
-    connection.send_bytes(pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
-
-
-def _recv(connection: Connection):
-    return pickle.loads(connection.recv_bytes())
-
-
-def serve(fd: int, threads: int) -> None:
-    """A worker process's loop on the socket ``fd``. The first message is ``(task, world_model)``;
-    then ``("plan", key, config, particles, log_weights, budget_s)`` -> ``("ok", info)`` (the
-    plan's ``info``, with the root's ``root_q`` and ``root_visits``) or ``("error", traceback)``;
-    ``("drop", key)``; ``("close",)``."""
-    from voila.planning.vopp import VOPP  # here, not at import: vopp imports this module
-
-    torch.set_num_threads(threads)
-    connection = Connection(fd)
-    try:
-        task, world_model = _recv(connection)
-    except Exception:
-        _send(connection, ("error", traceback.format_exc()))
-        return
-    _send(connection, ("ready",))
-    planners: dict[int, VOPP] = {}
-    while True:
-        try:
-            message = _recv(connection)
-        except (EOFError, OSError):  # the parent went away
-            return
-        if message[0] == "close":
-            return
-        if message[0] == "drop":
-            planners.pop(message[1], None)
-            continue
-        _, key, config, particles, log_weights, budget_s = message
-        try:
-            planner = planners.get(key)
-            if planner is None:
-                planner = planners[key] = VOPP(task, world_model, config)
-            belief = ParticleBelief(torch.from_numpy(particles), torch.from_numpy(log_weights))
-            cpu = time.process_time()
-            _, info = planner.plan(belief, budget_s)
-            info["cpu_s"] = time.process_time() - cpu
-            _send(connection, ("ok", info))
-        except Exception:  # reported to the parent, which raises it
-            _send(connection, ("error", traceback.format_exc()))
-
-
 class WorkerPool:
-    """``num_workers`` planner processes sharing one (task, world model); one thread each."""
+    """``num_workers`` planner processes sharing one (task, world model); one thread each.
+
+    Planners use it through :func:`worker_pool` and :func:`register_planner`; each worker runs
+    ``planner_class(task, world_model, config)`` of the registered planner's class, whose
+    ``plan(belief, budget_s) -> (action, info)`` it calls.
+    """
 
     def __init__(self, task, world_model, num_workers: int, threads_per_worker: int = 1):
         try:
@@ -120,89 +83,98 @@ class WorkerPool:
                 f"num_workers > 1 sends the task and the world model to worker processes, but they cannot be "
                 f"pickled ({error}); define their classes at module level in an importable module"
             ) from error
-        # The workers import what this process can (a task defined beside the user's script).
-        environment = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
-        self._connections, self._processes = [], []
-        for _ in range(num_workers):
-            parent_end, child_end = socket.socketpair()
-            process = subprocess.Popen(
-                [sys.executable, "-m", "voila.planning.worker", str(child_end.fileno()), str(threads_per_worker)],
-                pass_fds=(child_end.fileno(),),
-                env=environment,
+        context = multiprocessing.get_context("spawn")
+        self._executors = [
+            ProcessPoolExecutor(
+                1, mp_context=context, initializer=worker.initialize, initargs=(payload, threads_per_worker)
             )
-            child_end.close()
-            connection = Connection(parent_end.detach())
-            connection.send_bytes(payload)
-            self._connections.append(connection)
-            self._processes.append(process)
-        for i in range(num_workers):
-            reply = self._receive(i)
-            if reply[0] != "ready":
-                self.close()
-                raise RuntimeError(
-                    f"VOPP worker {i} could not load the task and world model (their classes must be "
-                    f"importable: not defined in __main__ or in a function):\n{reply[1]}"
+            for _ in range(num_workers)
+        ]
+        self._broken = False
+        self._classes: dict[int, type] = {}  # planner key -> the planner's class
+        self._dropped: list[int] = []  # keys of collected planners, freed in the workers at the next plan
+        started = [executor.submit(worker.ready) for executor in self._executors]  # start them all, then wait
+        for i, future in enumerate(started):
+            try:
+                error = future.result()
+                if error is not None:
+                    error = (
+                        "it could not load the task and world model (their classes must be importable: defined "
+                        f"at module level, not in a function):\n{error}"
+                    )
+            except BrokenProcessPool:
+                error = (
+                    "the process exited while starting; a script that plans with num_workers > 1 must guard its "
+                    "entry point with `if __name__ == \"__main__\":` (each worker imports the main module)"
                 )
+            if error is not None:
+                self.close()
+                raise RuntimeError(f"VOPP worker {i} did not start: {error}")
 
     @property
     def num_workers(self) -> int:
-        return len(self._processes)
+        return len(self._executors)
 
     @property
     def alive(self) -> bool:
-        """Whether every worker process is still running."""
-        return bool(self._processes) and all(process.poll() is None for process in self._processes)
+        """Whether the pool is open and no worker process has died."""
+        return bool(self._executors) and not self._broken
+
+    def pids(self) -> list[int]:
+        """The process id of each worker."""
+        return [executor.submit(os.getpid).result() for executor in self._executors]
+
+    def planner_keys(self) -> list[list[int]]:
+        """The keys of the planners each worker holds (for tests: collected planners are freed)."""
+        return [executor.submit(worker.planner_keys).result() for executor in self._executors]
+
+    def register(self, key: int, planner_class: type) -> None:
+        """Plans under ``key`` run ``planner_class`` in the workers."""
+        self._classes[key] = planner_class
 
     def plan(self, key: int, configs: list, belief: ParticleBelief, budget_s: float) -> list[dict]:
         """Plan ``belief`` in every worker (worker i with ``configs[i]``) for ``budget_s``; returns
-        each worker's plan ``info``. Raises ``RuntimeError`` if a worker fails
-        or dies."""
-        particles = belief.particles.detach().to("cpu", torch.float32).numpy()
-        log_weights = belief.log_weights.detach().to("cpu", torch.float32).numpy()
-        for connection, config in zip(self._connections, configs):
-            _send(connection, ("plan", key, config, particles, log_weights, budget_s))
-        replies = [self._receive(i) for i in range(self.num_workers)]
-        failures = [(i, reply[1]) for i, reply in enumerate(replies) if reply[0] == "error"]
-        if failures:
-            i, trace = failures[0]
-            raise RuntimeError(f"VOPP worker {i} failed while planning:\n{trace}")
-        return [reply[1] for reply in replies]
-
-    def _receive(self, i: int):
-        connection, process = self._connections[i], self._processes[i]
-        while not connection.poll(_POLL_S):
-            if process.poll() is not None:
-                break
-        try:
-            return _recv(connection)
-        except (EOFError, OSError):
-            raise RuntimeError(
-                f"VOPP worker {i} exited (exit code {process.poll()}) before replying; "
-                "out of memory? Try fewer num_parallel_sims or num_workers"
-            ) from None
+        each worker's plan ``info``. Raises ``RuntimeError`` if a worker fails (with the worker's
+        traceback) or dies."""
+        if not self.alive:
+            state = "a worker process died" if self._executors else "the pool was shut down (shutdown_workers)"
+            raise RuntimeError(f"this planner's VOPP workers are gone: {state}; make a new planner")
+        particles = belief.particles.detach().cpu().numpy()
+        log_weights = belief.log_weights.detach().cpu().numpy()
+        dropped, self._dropped = tuple(self._dropped), []
+        planner_class, kinds = self._classes[key], belief.state_kinds
+        futures = [
+            executor.submit(worker.plan, key, planner_class, config, particles, log_weights, kinds, budget_s, dropped)
+            for executor, config in zip(self._executors, configs)
+        ]
+        wait_for(futures)  # every worker done (or dead) before any error is raised
+        replies = []
+        for future in futures:
+            try:
+                replies.append(future.result())
+            except BrokenProcessPool:
+                self._broken = True
+                replies.append(("died", None))
+        for i, (status, detail) in enumerate(replies):
+            if status == "died":
+                raise RuntimeError(
+                    f"VOPP worker {i} exited before replying; out of memory? Try fewer num_parallel_sims or num_workers"
+                )
+            if status == "error":
+                raise RuntimeError(f"VOPP worker {i} failed while planning:\n{detail}")
+        return [detail for _, detail in replies]
 
     def drop(self, key: int) -> None:
-        """Free the workers' planners of ``key`` (a no-op once the pool is closed)."""
-        for connection in self._connections:
-            try:
-                _send(connection, ("drop", key))
-            except (BrokenPipeError, OSError):
-                pass
+        """Free the workers' planners of ``key`` at the next :meth:`plan` (safe to call from a
+        finalizer: it only records the key)."""
+        self._classes.pop(key, None)
+        self._dropped.append(key)
 
     def close(self) -> None:
-        for connection in self._connections:
-            try:
-                _send(connection, ("close",))
-            except (BrokenPipeError, OSError):
-                pass
-        for process in self._processes:
-            try:
-                process.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                process.kill()
-        for connection in self._connections:
-            connection.close()
-        self._connections, self._processes = [], []
+        """Stop the worker processes (waiting for a plan in progress to end)."""
+        executors, self._executors = self._executors, []
+        for executor in executors:
+            executor.shutdown(wait=True, cancel_futures=True)
 
 
 _POOLS: dict[tuple[int, int, int], tuple[WorkerPool, object, object]] = {}
@@ -221,8 +193,10 @@ def worker_pool(task, world_model, num_workers: int) -> WorkerPool:
 
 
 def register_planner(planner, pool: WorkerPool) -> int:
-    """A fresh key for ``planner``'s copies in ``pool``'s workers, freed when it is collected."""
+    """A fresh key for ``planner``'s copies in ``pool``'s workers (instances of its class), freed
+    when it is collected."""
     key = next(_PLANNER_KEYS)
+    pool.register(key, type(planner))
     weakref.finalize(planner, pool.drop, key)
     return key
 

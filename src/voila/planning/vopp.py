@@ -20,8 +20,9 @@ built on Partially Observable Reference Policy Programming (PORPP). Symbols:
   (``partial_value``): H(b) (``"leaf"``, the default: the node counts as a leaf until every
   action has been tried) or the log-sum-exp V(b) (``"soft"``). The soft value of a sparse node
   mixes the Q of the few actions its random order opened with the KL penalty of a soft maximum
-  (up to log|A| / eta, and it shrinks only as backups accumulate), level after level; on
-  FloorPositioning (true model, 1 s a step) it made the robot wander (README, "VOPP").
+  (up to log|A| / eta, and it shrinks only as backups accumulate), and the bias compounds level
+  after level; with ``"leaf"`` a partly tried node passes up its leaf estimate, which does not
+  depend on the order in which its actions were opened.
 - In the descent, an opened action the node has not yet backed up is taken first (uniformly
   among such actions), as MCTS expands untried actions before it selects among tried ones.
 - Progressive widening (PW) with k_o, alpha_o > 0: an action node gets a new observation branch,
@@ -38,8 +39,8 @@ built on Partially Observable Reference Policy Programming (PORPP). Symbols:
   simulations at belief node b sample only among the first ceil(k_a N(b)^alpha_a) actions of the
   node's own random order (all |A| once N(b) is large). A sparsely visited node then spends its
   few simulations on one or two actions instead of one each, so its value is an average over its
-  simulations rather than the best of several single-simulation estimates. On FloorPositioning
-  (true model, 0.5 s a step) it removed most of the long detours (README, "VOPP").
+  simulations rather than the best of several single-simulation estimates (a maximum over noisy
+  estimates is biased upwards, and the bias grows with the number of actions it is taken over).
 
 Each iteration draws ``num_parallel_sims`` root states from the particle belief and descends
 level by level for all of them at once; simulations are grouped by their action node with one
@@ -56,9 +57,9 @@ keeps its preferences until a simulation passes it again. Planning stops at the 
 Root parallelisation (``num_workers > 1``, CPU only): that many worker processes, one thread
 each, grow one tree each from the belief with seeds of their own for the same budget (and
 ``max_simulations`` each); the root's Q are combined by visits, the planner acts argmax_a of the
-combined Q, and ``info`` sums the counts
-(see :mod:`voila.planning.parallel`). One process leaves a second core mostly idle (many passes
-are too short to split, sorts and scatters run on one thread); two workers double the rate.
+combined Q, and ``info`` sums the counts (see :mod:`voila.planning.parallel`). Within one process
+many passes are too short to split over threads and sorts and scatters run on one thread, so
+independent trees in separate processes are how the search uses more than one core.
 
 Leaf valuation: a state arriving at a node is valued by the task's ``heuristic_value`` (or 0
 when the task has none, or with ``leaf_value="zero"``); the node's leaf estimate H(b) is the
@@ -68,8 +69,7 @@ known state is blind to uncertainty: its mean over a belief that mixes hypothese
 value, which credits the belief as if the state were about to be revealed, so a planner that
 values its frontier that way gains nothing by looking and procrastinates. The minimum values a
 mixed belief at its worst hypothesis and a resolved one at about its mean, so gathering
-information pays inside the tree (FloorPositioning, true model, 20 test runs at 0.5 s/step,
-seeds 0-19: 63.0 +- 1.1 against 59.5 +- 2.0 with the mean; README, "VOPP").
+information pays inside the tree.
 
 Tensor layout and reuse: the tree lives in :class:`~voila.planning.tree.BeliefTree` tables that
 grow by doubling and are reused from one ``plan`` call to the next. Finished simulations stay in
@@ -102,13 +102,13 @@ from voila.pomdp import Task, WorldModel, unchecked
 class VOPPConfig:
     """Options of :class:`VOPP` (symbols as in the module docstring).
 
-    The defaults are those tuned on FloorPositioning with the true model (at 0.5-1 s per step on a
-    2-core CPU): eta 2, action widening (k_a 1, alpha_a 0.5) and the minimum leaf estimate from
-    screens of 20 test runs, many short iterations of 2048 simulations (the PORPP policy sharpens
-    with every backup), depth 15 from the first iteration (the heuristic values the leaves), and few
-    observation branches (k_o N^0.25) so that belief nodes keep enough simulations to hold a
-    mixture of hypotheses a few levels deep. Larger batches pay off where a step is cheap
-    relative to the per-operation overhead (GPUs, ``voila bench planner``).
+    What the defaults favour: many short iterations (every backup sharpens the PORPP policy
+    softmax(eta Psi) that guides the next descent); the full depth from the first iteration (the
+    leaf heuristic values the frontier, so deep paths are informative early); few observation
+    branches per action node (k_o N^0.25), so that belief nodes keep enough simulations to hold
+    a mixture of hypotheses a few levels deep; action widening and the minimum leaf estimate
+    (see the module docstring). Larger batches pay off where one operation's fixed cost is small
+    beside its work (GPUs; ``voila bench planner`` measures both).
     """
 
     eta: float = 2.0  # eta: temperature of the reference policy softmax(eta Psi) and of V

@@ -162,7 +162,9 @@ class Problem:
 
 
 # name -> "module:attribute" of its ProblemSpec (imported on first use)
-REGISTRY: dict[str, str | ProblemSpec] = {"floor-positioning": "voila.envs.floor_positioning:SPEC"}
+REGISTRY: dict[str, str | ProblemSpec] = {"floor-positioning": "voila.envs.floor_positioning:SPEC",
+                                           "legged-navigation": "voila.envs.legged_navigation:SPEC",
+                                           "target-finding": "voila.envs.target_finding:SPEC"}
 DEFAULT_PROBLEM = "floor-positioning"  # the problem of `voila demo` and of the commands' defaults
 
 

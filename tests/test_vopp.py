@@ -463,3 +463,30 @@ def test_cli_planner_options_reach_the_planner_and_its_log(tmp_path, capsys):
     assert "takes KEY=VALUE" in capsys.readouterr().err
     assert main(args[:-6] + ["--planner-option", "partial_value=hard"]) == 2
     assert "partial_value must be 'leaf' or 'soft'" in capsys.readouterr().err
+
+
+def test_the_batch_shrinks_to_what_the_time_left_affords():
+    """At a measured cost per simulation and level, a batch is the largest power of two (at most
+    num_parallel_sims, at least 64) of which MIN_LEVELS levels fit in the time left; with
+    target_iterations also what lets the remaining iterations fit; a fixed simulation budget
+    never adapts (its plans depend on the seed alone)."""
+    import time
+
+    from voila.planning.vopp import MIN_LEVELS
+
+    planner = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048))
+    planner._level_s_per_sim = 1e-5  # 10 us per simulation and level
+    far = time.perf_counter() + 1000.0
+    assert planner._batch(far, 0) == 2048
+    near = time.perf_counter() + 0.02  # 20 ms: 3 levels of 512 (15 ms) fit, of 1024 (31 ms) not
+    assert planner._batch(near, 3) == 512 and MIN_LEVELS == 3
+    assert planner._batch(time.perf_counter() - 1.0, 3) == 64  # past the deadline: the smallest batch
+    targeted = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, target_iterations=10,
+                                                                     max_depth=4, depth_beta=4.0))
+    targeted._level_s_per_sim = 1e-5
+    # 1 s left, 10 iterations of depth 4 at 10 us: 2,500 affordable -> capped at 2048; 0.1 s: 250 -> 128
+    assert targeted._batch(time.perf_counter() + 1.0, 0) == 2048
+    assert targeted._batch(time.perf_counter() + 0.1, 0) == 128
+    fixed = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, max_simulations=4096))
+    fixed._level_s_per_sim = 1e-5
+    assert fixed._batch(near, 3) == 2048

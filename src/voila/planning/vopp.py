@@ -98,6 +98,10 @@ from voila.planning.tree import LEAF_ESTIMATES, ROOT, SINK, BeliefTree
 from voila.pomdp import Task, WorldModel, unchecked
 
 
+MIN_LEVELS = 3  # a batch is cut to what lets this many descent levels fit in the time left
+LEVEL_MARGIN = 1.5  # a level is started only if 1.5x its estimated cost fits before the deadline
+
+
 @dataclass(frozen=True)
 class VOPPConfig:
     """Options of :class:`VOPP` (symbols as in the module docstring).
@@ -113,7 +117,8 @@ class VOPPConfig:
 
     eta: float = 2.0  # eta: temperature of the reference policy softmax(eta Psi) and of V
     gamma: float | None = None  # discount; None takes the task's
-    num_parallel_sims: int = 2048  # simulations descended together in each iteration
+    num_parallel_sims: int = 2048  # simulations descended together in each iteration (the most, with target_iterations)
+    target_iterations: int | None = None  # choose each iteration's batch from the budget left and the measured cost so that about this many iterations fit (None: always num_parallel_sims)
     max_depth: int = 15  # deepest level an iteration may reach
     depth_beta: float = 15.0  # depth schedule: depth_t = min(int(beta * t^alpha + 1), max_depth)
     depth_alpha: float = 1.0  # exponent of the depth schedule
@@ -147,6 +152,7 @@ class VOPPConfig:
             (self.partial_value in ("leaf", "soft"), f"partial_value must be 'leaf' or 'soft', got {self.partial_value!r}"),
             (self.leaf_estimate in LEAF_ESTIMATES, f"leaf_estimate must be one of {LEAF_ESTIMATES}, got {self.leaf_estimate!r}"),
             (self.max_simulations is None or self.max_simulations >= 1, "max_simulations must be >= 1 or None"),
+            (self.target_iterations is None or self.target_iterations >= 1, "target_iterations must be >= 1 or None"),
             (self.dtype.is_floating_point, f"dtype must be a float dtype, got {self.dtype}"),
             (self.num_workers >= 1, f"num_workers must be >= 1, got {self.num_workers}"),
             (
@@ -191,11 +197,17 @@ class VOPP(Planner):
         self.tree: BeliefTree | None = None
         self._generator: torch.Generator | None = None
         self._backup_s_per_level = 0.0  # running estimate, to stop the descent in time
+        self._level_s_per_sim: float | None = None  # running estimate of a descent level's cost per simulation
         self._workers: parallel.WorkerPool | None = None  # num_workers > 1: started here, outside any plan's budget
         self._worker_key: int | None = None  # this planner's id in its worker pool
+        self._fresh_tree = False  # the tree was just made (here): the first plan uses it as it is
         if config.num_workers > 1:
             self._workers = parallel.worker_pool(task, world_model, config.num_workers)
             self._worker_key = parallel.register_planner(self, self._workers)
+        else:  # the tree's tables are allocated, and the model's cost first measured, outside any plan's budget
+            self._prepare(torch.device(config.device or "cpu"))
+            self._fresh_tree = True
+            self._measure_model(torch.device(config.device or "cpu"))
 
     # --- public API -----------------------------------------------------------------------
     def plan(self, belief: ParticleBelief, time_budget_s: float) -> tuple[int, dict]:
@@ -209,7 +221,7 @@ class VOPP(Planner):
             belief = belief.to(device)
         tree = self._prepare(device)
         deadline = start + time_budget_s
-        sims_per_iteration = cfg.num_parallel_sims
+        sims_per_iteration = self._batch(deadline, 0)
         iterations = simulations = 0
         sim_steps = torch.zeros((), dtype=torch.long, device=device)
         deepest = 0
@@ -229,9 +241,12 @@ class VOPP(Planner):
                 simulations += sims_per_iteration
                 sim_steps += steps
                 deepest = max(deepest, depth)
-                if time.perf_counter() >= deadline:
-                    break
                 if cfg.max_simulations is not None and simulations >= cfg.max_simulations:
+                    break
+                sims_per_iteration = self._batch(deadline, iterations)
+                # stop where not even one level and its backup would finish within the budget
+                level_s = LEVEL_MARGIN * (self._level_s_per_sim or 0.0) * sims_per_iteration
+                if time.perf_counter() + level_s + 2 * self._backup_s_per_level >= deadline:
                     break
             root_visits = tree["action_visits"][ROOT]
             expanded = root_visits > 0
@@ -286,6 +301,23 @@ class VOPP(Planner):
         )
         return action, info
 
+    def _batch(self, deadline: float, iterations: int) -> int:
+        """Simulations of the next iteration, a power of two between 64 and ``num_parallel_sims``
+        (exactly ``num_parallel_sims`` with ``max_simulations``, whose plans depend on the seed
+        alone). At the measured cost per simulation and level, the largest batch of which
+        ``MIN_LEVELS`` levels fit in the time left; with ``target_iterations``, also no larger
+        than lets the remaining target iterations fit at the full depth."""
+        cfg = self.config
+        if cfg.max_simulations is not None or self._level_s_per_sim is None:
+            return cfg.num_parallel_sims
+        left_s = max(deadline - time.perf_counter(), 0.0)
+        affordable = left_s / (MIN_LEVELS * self._level_s_per_sim + 1e-12)
+        if cfg.target_iterations is not None:
+            left = max(cfg.target_iterations - iterations, 1)
+            affordable = min(affordable, left_s / (left * cfg.depth_at(iterations + 1) * self._level_s_per_sim + 1e-12))
+        batch = 1 << (max(int(affordable), 1).bit_length() - 1)
+        return max(min(batch, cfg.num_parallel_sims), min(64, cfg.num_parallel_sims))
+
     # --- setup ----------------------------------------------------------------------------
     def _check_inputs(self, belief: ParticleBelief, time_budget_s: float) -> None:
         if not isinstance(belief, ParticleBelief):
@@ -297,6 +329,20 @@ class VOPP(Planner):
             )
         if not (isinstance(time_budget_s, (int, float)) and math.isfinite(time_budget_s) and time_budget_s > 0):
             raise ValueError(f"time_budget_s must be a finite number > 0, got {time_budget_s!r}")
+
+    def _measure_model(self, device: torch.device, rows: int = 64) -> None:
+        """A first estimate of a descent level's cost per simulation: one timed transition,
+        observation and likelihood call on ``rows`` states of b_0 (small calls cost more per row,
+        so the estimate errs on the slow side; the descent refines it)."""
+        wm = self.world_model
+        generator = torch.Generator(device).manual_seed(0)  # its own: no other random stream moves
+        with torch.no_grad(), unchecked():
+            states = self.task.sample_initial_states(rows, generator=generator, device=device).to(self.config.dtype)
+            actions = torch.zeros(rows, dtype=torch.long, device=device)
+            start = time.perf_counter()
+            next_states = wm.sample_next_states(states, actions, generator=generator)
+            wm.log_likelihood(next_states, actions, wm.sample_observations(next_states, actions, generator=generator))
+            self._level_s_per_sim = (time.perf_counter() - start) / rows
 
     def _prepare(self, device: torch.device) -> BeliefTree:
         """The tree (created once per device, reset otherwise) and the random generator."""
@@ -311,6 +357,8 @@ class VOPP(Planner):
                 self.num_actions, wm.state_dim, wm.obs_shape, obs_dtype, self.config.dtype, device, capacity,
                 self._generator, self.config.leaf_estimate,
             )
+        elif self._fresh_tree:
+            self._fresh_tree = False
         else:
             self.tree.reset(self._generator)
         return self.tree
@@ -340,12 +388,17 @@ class VOPP(Planner):
         levels = [nodes[:1]]
         steps = torch.zeros((), dtype=torch.long, device=tree.device)
         for _ in range(depth):
+            level_start = time.perf_counter()
             steps += active.sum()
             nodes, states, active, num_active = self._step_level(nodes, states, active)
             levels.append(nodes)
+            now = time.perf_counter()
+            per_sim = (now - level_start) / n
+            self._level_s_per_sim = per_sim if self._level_s_per_sim is None else 0.5 * (self._level_s_per_sim + per_sim)
             if num_active == 0:
                 break
-            if time.perf_counter() + (len(levels) + 1) * self._backup_s_per_level >= deadline:
+            # stop where the next level and the backup of all levels would pass the deadline
+            if now + LEVEL_MARGIN * self._level_s_per_sim * n + (len(levels) + 1) * self._backup_s_per_level >= deadline:
                 break
         return levels, steps, len(levels) - 1
 

@@ -70,18 +70,21 @@ def test_evaluate_writes_summary_and_resumes(tmp_path, problem):
     assert resumed["per_episode"][0] == first["per_episode"][0]
     # the same seeds give the same episodes
     assert [e["discounted_return"] for e in resumed["per_episode"]] == [e["discounted_return"] for e in first["per_episode"]]
-    # a log written under other planner options (another VOPPConfig or GreedyConfig default) is not resumed
+    # a log written under other planner options (another VOPPConfig or GreedyConfig default) is not
+    # resumed, nor overwritten: the error names what differs
     header, *episodes = log.read_text().splitlines()
     assert json.loads(header)["header"]["planner_options"] == {"num_samples": 1024}
-    log.write_text("\n".join([header.replace('"num_samples": 1024', '"num_samples": 64'), *episodes]) + "\n")
+    other = "\n".join([header.replace('"num_samples": 1024', '"num_samples": 64'), *episodes]) + "\n"
+    log.write_text(other)
+    with pytest.raises(ValueError, match="planner_options.num_samples differ"):
+        evaluate(problem, config, json_path=path, progress=False)
+    assert log.read_text() == other
+    # episodes are keyed by seed: another seed range runs the seeds the log lacks
+    log.write_text("\n".join([header, *episodes]) + "\n")
     calls.clear()
-    evaluate(problem, config, json_path=path, progress=False, on_episode=lambda i, e: calls.append(i))
-    assert calls == [0, 1, 2]
-    # another configuration does not reuse the log
-    calls.clear()
-    evaluate(problem, EvaluationConfig(planner="greedy", episodes=1, planning_time_s=0.01, num_particles=200, seed=5),
+    evaluate(problem, EvaluationConfig(planner="greedy", episodes=2, planning_time_s=0.01, num_particles=200, seed=2),
              json_path=path, progress=False, on_episode=lambda i, e: calls.append(i))
-    assert calls == [0]
+    assert calls == [1]
 
 
 def test_cli_evaluate_prints_a_table_and_writes_json(tmp_path, capsys):
@@ -98,7 +101,8 @@ def test_cli_errors_name_the_problem(capsys):
     assert main(["evaluate", "no-such-problem", "--episodes", "1"]) == 2
     assert "known problems: floor-positioning" in capsys.readouterr().err
     assert main(["evaluate", "floor-positioning", "--planner", "nope", "--episodes", "1"]) == 2
-    assert "known planners:" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--planner" in err and "'nope'" in err and all(name in err for name in ("greedy", "vopp", "rsac"))
     assert main(["evaluate", "floor-positioning", "--model", "/no/such/dir", "--episodes", "1"]) == 2
     assert "--model must be 'true'" in capsys.readouterr().err
 
@@ -108,14 +112,23 @@ def test_console_script_lists_envs():
     assert "floor-positioning\tvoila/FloorPositioning-v0" in out
 
 
-def test_model_fingerprint_changes_when_the_model_is_retrained(tmp_path):
-    from voila.experiments.evaluate import model_fingerprint
+def test_model_fingerprint_is_of_the_weights_and_what_rebuilds_them(tmp_path):
+    import shutil
 
-    (tmp_path / "model.json").write_text('{"step": 1}')
-    before = model_fingerprint(str(tmp_path))
-    assert model_fingerprint(str(tmp_path)) == before
-    (tmp_path / "model.json").write_text('{"step": 2}')
-    assert model_fingerprint(str(tmp_path)) != before
+    from voila.experiments.evaluate import model_fingerprint
+    from voila.learning.io import read_json, write_json
+    from voila.pretrained import ROOT
+
+    model = tmp_path / "m"
+    shutil.copytree(ROOT / "floor-positioning", model)
+    before = model_fingerprint(str(model))
+    meta = read_json(model / "likelihood.json")  # another training time: the same weights
+    write_json(model / "likelihood.json", {**meta, "training": {**meta["training"], "train_time_s": 1.0}})
+    assert model_fingerprint(str(model)) == before
+    weights = bytearray((model / "likelihood.safetensors").read_bytes())
+    weights[-1] ^= 1
+    (model / "likelihood.safetensors").write_bytes(bytes(weights))
+    assert model_fingerprint(str(model)) != before
     assert model_fingerprint("true") == "true"
 
 

@@ -8,8 +8,8 @@ import torch
 
 import voila
 from voila.envs.floor_positioning import next_states_of
-from voila.learning.data import DATASET_FILE, REQUIRED_HEADER, collect, load_dataset, save_dataset
-from voila.learning.io import CorruptFileError, read_tensors, write_tensors
+from voila.learning.data import DATASET_FILE, HEADER_FILE, REQUIRED_HEADER, collect, load_dataset, save_dataset
+from voila.learning.io import CorruptFileError, read_tensors, sha256_file, write_tensors
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,8 @@ def test_save_load_round_trip(small, tmp_path):
     for f in ("states", "actions", "next_states", "observations", "episodes", "steps", "terminated"):
         assert torch.equal(getattr(back, f), getattr(small, f))
     assert back.header == small.header
-    assert json.loads((tmp_path / "d" / "header.json").read_text()) == small.header
+    digest = sha256_file(tmp_path / "d" / DATASET_FILE)
+    assert json.loads((tmp_path / "d" / "header.json").read_text()) == {**small.header, "sha256": digest}
     assert not [n for n in os.listdir(tmp_path / "d") if n.endswith(".tmp")]
 
 
@@ -73,6 +74,10 @@ def test_corrupt_files_are_named(small, tmp_path):
     save_dataset(small, path)
     raw = (path / DATASET_FILE).read_bytes()
     (path / DATASET_FILE).write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(CorruptFileError, match=r"dataset.safetensors is damaged.*recreate it with `voila collect "
+                                               f"{small.header['problem']} --transitions {len(small)} "):
+        load_dataset(path)
+    (path / HEADER_FILE).unlink()  # as datasets written before header.json held the sha256
     with pytest.raises(CorruptFileError, match="not a readable safetensors"):
         load_dataset(path)
     with pytest.raises(FileNotFoundError, match="voila collect"):

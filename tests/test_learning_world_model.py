@@ -11,7 +11,7 @@ from voila.belief import ParticleBelief
 from voila.learning import FAST, load_world_model, train_world_model
 from voila.learning.config import ComponentConfig
 from voila.learning.data import collect
-from voila.learning.io import CorruptFileError, read_tensors, write_tensors
+from voila.learning.io import CorruptFileError, read_json, read_tensors, write_json, write_tensors
 from voila.learning.nets import ConditionedMLP
 from voila.learning.trainer import fit
 from voila.pomdp import Task, WorldModel
@@ -134,7 +134,8 @@ def test_corrupt_and_missing_components(fp_model, tmp_path):
     key = next(k for k in t if k.endswith("weight"))
     t[key] = t[key].clone()
     t[key].view(-1)[0] = float("nan")
-    write_tensors(bad / "likelihood.safetensors", t, meta)
+    digest = write_tensors(bad / "likelihood.safetensors", t, meta)
+    write_json(bad / "likelihood.json", {**read_json(bad / "likelihood.json"), "sha256": digest})  # NaN trained in
     with pytest.raises(ValueError, match="NaN"):
         load_world_model(bad)
     raw = (out / "likelihood.safetensors").read_bytes()
@@ -145,6 +146,7 @@ def test_corrupt_and_missing_components(fp_model, tmp_path):
     with pytest.raises(FileNotFoundError, match="likelihood"):
         load_world_model(bad)
     shutil.copy(out / "likelihood.safetensors", bad / "likelihood.safetensors")
+    shutil.copy(out / "likelihood.json", bad / "likelihood.json")
     cfg = json.loads((bad / "model.json").read_text())
     cfg["train_config"]["likelihood"]["width"] = 48
     (bad / "model.json").write_text(json.dumps(cfg))

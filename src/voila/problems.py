@@ -79,7 +79,8 @@ class ProblemSpec:
     assess_radii: tuple[float, ...] = (0.1,)  # distances (state units) of `voila assess`'s neighbour checks
     paper_columns: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(default_factory=dict)  # split -> column -> row
     plot_dims: tuple[int, int] = (0, 1)  # the state dimensions drawn as (x, y) in belief figures
-    draw_world: Callable[[Any, Problem], None] | None = None  # draws the world on a matplotlib axis
+    draw_world: Callable[[Any, Problem], None] | None = None  # draws the world on a matplotlib axis (labelled artists enter the legend)
+    belief_caption: Callable[[Problem, torch.Tensor, torch.Tensor], str] | None = None  # (problem, particles [N, S], weights [N]) -> a line under a belief panel
     optimum: str | None = None  # "module:function" of an exact bound analysis (`voila optimum`), if any
     planning_reference: str | None = None  # "module:function" of a pomdp_py port (`voila bench planner`)
 

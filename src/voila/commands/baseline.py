@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
+from voila.baselines import RSACConfig
 from voila.problems import make
 
 
@@ -21,21 +20,23 @@ def register(subparsers) -> None:
     rsac.add_argument("--transitions", type=int, required=True, help="environment transitions to train on in total")
     rsac.add_argument("--seed", type=int, default=0, help="seed of the networks, the exploration and the episodes")
     rsac.add_argument("--out", required=True, help="run directory (checkpoints, curve.csv, curve.png)")
-    rsac.add_argument("--eval-every", type=int, default=None, help="transitions between curve points (default 5000)")
-    rsac.add_argument("--eval-episodes", type=int, default=None, help="greedy episodes per curve point (default 50)")
-    rsac.add_argument(
-        "--updates-per-transition",
-        type=float,
-        default=None,
-        help="gradient steps per transition (default 1.0, pomdp-baselines' value; one step on 32 episodes of "
-        "200 steps takes 0.2-0.3 s on one CPU core)",
-    )
+    rsac.add_argument("--eval-every", type=int, default=RSACConfig.eval_every, help="transitions between curve points")
+    rsac.add_argument("--eval-episodes", type=int, default=RSACConfig.eval_episodes,
+                      help="greedy episodes per curve point")
+    rsac.add_argument("--updates-per-transition", type=float, default=RSACConfig.updates_per_transition,
+                      help="gradient steps per transition (pomdp-baselines' value; one step on 32 episodes of 200 "
+                           "steps takes 0.2-0.3 s on one CPU core)")
     rsac.add_argument("--time-limit", type=float, default=None,
                       help="stop once the run's training time (seconds, evaluations not counted, summed over "
                       "resumes) reaches this, e.g. 7200 for the largest budget that trains in two hours")
     rsac.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     rsac.add_argument("--no-progress", action="store_true", help="no progress bar")
-    rsac.set_defaults(func=run_rsac)
+    rsac.set_defaults(func=run_rsac, kept=kept)
+
+
+def kept(args) -> str:
+    """What an interrupted run has saved."""
+    return f"{args.out} holds the run's last checkpoint"
 
 
 def run_rsac(args) -> None:
@@ -43,22 +44,13 @@ def run_rsac(args) -> None:
     import torch
 
     import voila  # noqa: F401  (registers the Gymnasium ids)
-    from voila.baselines import RSACConfig, RSACTrainer
+    from voila.baselines import RSACTrainer
 
-    if args.transitions < 1:
-        raise ValueError(f"--transitions must be >= 1, got {args.transitions}")
-    if args.time_limit is not None and not args.time_limit > 0:
-        raise ValueError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     problem = make(args.problem)
-    config = RSACConfig(seed=args.seed, gamma=problem.task.discount)
-    overrides = {
-        "eval_every": args.eval_every,
-        "eval_episodes": args.eval_episodes,
-        "updates_per_transition": args.updates_per_transition,
-    }
-    config = replace(config, **{k: v for k, v in overrides.items() if v is not None})
+    config = RSACConfig(seed=args.seed, gamma=problem.task.discount, eval_every=args.eval_every,
+                        eval_episodes=args.eval_episodes, updates_per_transition=args.updates_per_transition)
     trainer = RSACTrainer(
         lambda: gym.make(problem.env_id),
         config,

@@ -23,7 +23,7 @@ from voila.problems import DEFAULT_PROBLEM
 DEMO = ExperimentConfig(episodes=5, variant_episodes=0, planning_time_s=0.5)  # `voila demo --train`
 SHIPPED_EPISODES = 2  # test runs per model when planning with the shipped model
 FULL_COMMAND = (f"voila experiment {DEFAULT_PROBLEM} --profile fast --out runs/exp-fast --threads 1   "
-                "# 100 test runs per model at 1 s a step, about 100 minutes here")
+                "# 100 test runs per model at 1 s a step (its duration: README)")
 
 
 def register(subparsers) -> None:
@@ -34,7 +34,12 @@ def register(subparsers) -> None:
                         help="run the whole method instead: collect, train the profile, evaluate "
                              f"(default --episodes: {SHIPPED_EPISODES} on the shipped model, {DEMO.episodes} with --train)")
     add_experiment_options(parser, DEMO)
-    parser.set_defaults(episodes=None, func=run)  # None: the mode's own default (run)
+    parser.set_defaults(episodes=None, func=run, kept=kept)  # None: the mode's own default (run)
+
+
+def kept(args) -> str:
+    """What an interrupted demo has saved."""
+    return f"{args.out} holds what finished (logged episodes; with --train also the data and trained components)"
 
 
 def run(args) -> None:

@@ -1,31 +1,31 @@
 """``voila evaluate``: N episodes of a planner, summary JSON and a Markdown table."""
 
 from voila.belief import FilterConfig
-from voila.experiments.evaluate import EvaluationConfig, evaluate, markdown_table
+from voila.experiments.evaluate import PLANNER_NAMES, EvaluationConfig, evaluate, markdown_table
 from voila.options import config_from_args, parse_options
-from voila.baselines import AGENTS
-from voila.planning import PLANNERS, parse_planner_options
+from voila.planning import parse_planner_options
 from voila.problems import make
 
 
-def add_evaluation_options(parser, episodes: int, planning_time: float, planner: str) -> None:
-    """The options shared by every command that runs episodes."""
-    names = ", ".join(sorted(PLANNERS) + sorted(AGENTS))
-    parser.add_argument("--planner", default=planner, help=f"planner ({names}; rsac needs --model RUN_DIR)")
-    parser.add_argument("--model", default="true", help="'true' (the simulator's model) or a learned model directory")
-    parser.add_argument("--episodes", type=int, default=episodes, help="number of test runs")
-    parser.add_argument("--planning-time", dest="planning_time_s", type=float, default=planning_time,
+def add_evaluation_options(parser, defaults: EvaluationConfig) -> None:
+    """The options of a command that runs episodes, with ``defaults``."""
+    parser.add_argument("--planner", default=defaults.planner, choices=PLANNER_NAMES,
+                        help="planner (vopp: the paper's) or agent (rsac needs --model RUN_DIR)")
+    parser.add_argument("--model", default=defaults.model,
+                        help="'true' (the simulator's model) or a learned model directory")
+    parser.add_argument("--episodes", type=int, default=defaults.episodes, help="number of test runs")
+    parser.add_argument("--planning-time", dest="planning_time_s", type=float, default=defaults.planning_time_s,
                         help="planning seconds per step")
-    parser.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
-    parser.add_argument("--particles", dest="num_particles", type=int, default=5000,
+    parser.add_argument("--seed", type=int, default=defaults.seed, help="episode i uses seed + i")
+    parser.add_argument("--particles", dest="num_particles", type=int, default=defaults.num_particles,
                         help="particles of the agent's belief")
-    parser.add_argument("--lam", type=float, default=1.0, help="lambda: temperature of the filter's weights")
-    parser.add_argument("--device", default="cpu", help="torch device of the belief and the planner")
-    parser.add_argument("--model-dtype", default="float32", choices=["float32", "bfloat16"],
+    parser.add_argument("--lam", type=float, default=defaults.lam, help="lambda: temperature of the filter's weights")
+    parser.add_argument("--device", default=defaults.device, help="torch device of the belief and the planner")
+    parser.add_argument("--model-dtype", default=defaults.model_dtype, choices=["float32", "bfloat16"],
                         help="dtype of a learned model's networks (bfloat16 uses AMX / tensor cores)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch CPU threads (default: torch's; 1 is best on a shared 2-core machine)")
-    parser.add_argument("--workers", type=int, default=1,
+    parser.add_argument("--workers", type=int, default=defaults.workers,
                         help="planner processes, one thread each (vopp's root parallelisation; 2 on a 2-core CPU)")
     parser.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
                         help="a field of the planner's config (VOPPConfig, GreedyConfig), e.g. leaf_estimate=min; repeatable")
@@ -56,9 +56,16 @@ def config_from(args) -> EvaluationConfig:
 def register(subparsers) -> None:
     parser = subparsers.add_parser("evaluate", help="run a planner for N episodes and summarise")
     parser.add_argument("problem", help="problem name (see `voila envs`)")
-    add_evaluation_options(parser, episodes=100, planning_time=1.0, planner="greedy")
-    parser.add_argument("--json", default=None, help="write the summary here (episodes are logged beside it)")
-    parser.set_defaults(func=run)
+    add_evaluation_options(parser, EvaluationConfig())
+    parser.add_argument("--json", default=None,
+                        help="write the summary here; episodes are logged beside it (PATH.episodes.jsonl) as they "
+                             "end, and a rerun resumes from there")
+    parser.set_defaults(func=run, kept=kept)
+
+
+def kept(args) -> str | None:
+    """What an interrupted run has saved (nothing without --json)."""
+    return None if args.json is None else f"the finished episodes are logged in {args.json}.episodes.jsonl"
 
 
 def run(args) -> None:

@@ -3,7 +3,7 @@
 from voila.belief import FilterConfig
 from voila.commands.evaluate import apply_threads
 from voila.options import config_from_args, parse_options
-from voila.planning import parse_planner_options
+from voila.planning import PLANNERS, parse_planner_options
 from voila.experiments.pipeline import ExperimentConfig, run_experiment
 
 
@@ -17,7 +17,8 @@ def add_experiment_options(parser, defaults: ExperimentConfig) -> None:
     parser.add_argument("--planning-time", dest="planning_time_s", type=float, default=defaults.planning_time_s,
                         help="planning s per step")
     parser.add_argument("--seed", type=int, default=defaults.seed, help="seed of data, training and test runs")
-    parser.add_argument("--planner", default=defaults.planner, help="planner name")
+    parser.add_argument("--planner", default=defaults.planner, choices=sorted(PLANNERS),
+                        help="planner (vopp: the paper's)")
     parser.add_argument("--particles", dest="num_particles", type=int, default=defaults.num_particles,
                         help="belief particles")
     parser.add_argument("--lam", type=float, default=defaults.lam, help="lambda of the filter")
@@ -47,7 +48,12 @@ def register(subparsers) -> None:
     parser.add_argument("problem", help="problem name (see `voila envs`)")
     parser.add_argument("--out", required=True, help="experiment directory (resumed if it exists)")
     add_experiment_options(parser, ExperimentConfig())
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, kept=kept)
+
+
+def kept(args) -> str:
+    """What an interrupted run has saved."""
+    return f"{args.out} holds what finished (the data, trained components and checkpoints, logged episodes)"
 
 
 def run(args) -> None:

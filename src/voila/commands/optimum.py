@@ -1,12 +1,10 @@
 """``voila optimum``: how well any policy can do, for problems whose spec names an exact bound
 analysis (``ProblemSpec.optimum``): JSON + table."""
 
-import json
-from pathlib import Path
-
 import torch
 
 from voila.agent import episode_start
+from voila.learning.io import write_json
 from voila.problems import load_reference, make, problems, spec
 
 
@@ -30,8 +28,6 @@ def run(args) -> None:
         analysed = ", ".join(n for n in problems() if spec(n).optimum is not None)
         raise ValueError(f"{args.problem} has no exact bound analysis; problems with one: {analysed}")
     optimum_report = load_reference(problem.spec.optimum)
-    if args.samples < 2 or args.episodes < 0:
-        raise ValueError(f"--samples must be >= 2 and --episodes >= 0, got {args.samples} and {args.episodes}")
     task = problem.task
     sets = {"b_0": task.sample_initial_states(args.samples, generator=torch.Generator().manual_seed(args.seed))}
     if args.episodes:
@@ -54,6 +50,5 @@ def run(args) -> None:
         values = ", ".join(f"{problem.spec.action_name(a)} {v:.2f}" for a, v in enumerate(r["per_first_action"]))
         print(f"{labels[name]}, relaxed value of each blind first action: {values}")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"problem": args.problem, "samples": args.samples, "seed": args.seed,
-                                               "episode_seed": args.episode_seed, **report}, indent=2))
+        write_json(args.json, {"problem": args.problem, "samples": args.samples, "seed": args.seed,
+                               "episode_seed": args.episode_seed, **report})

@@ -14,9 +14,14 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of initialisation, batches and noise")
     parser.add_argument("--override", default=None,
                         help='JSON merged into the profile, e.g. \'{"likelihood": {"steps": 100}}\'')
-    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
-    parser.add_argument("--device", default="cpu", help="where to train: cpu, cuda or cuda:N (default cpu)")
-    parser.set_defaults(func=run)
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    parser.add_argument("--device", default="cpu", help="where to train: cpu, cuda or cuda:N")
+    parser.set_defaults(func=run, kept=kept)
+
+
+def kept(args) -> str:
+    """What an interrupted training has saved."""
+    return f"{args.out} holds the finished components and the running one's last checkpoint"
 
 
 def run(args) -> None:
@@ -26,7 +31,7 @@ def run(args) -> None:
     from voila.learning.training import train_world_model, training_device
 
     device = training_device(args.device)  # before anything is read or written
-    if args.threads:
+    if args.threads is not None:
         torch.set_num_threads(args.threads)
     data = load_dataset(args.data)
     if data.header["problem"] != args.problem:

@@ -257,14 +257,21 @@ def draw_world(ax, problem) -> None:
     for x, lo, hi in SHORT_WALLS:
         ax.plot([x, x], [lo, hi], color="k", lw=3)
     radius = GOAL_RADIUS_SQ**0.5
-    for (gx, gy), colour in [*((g, "tab:green") for g in task.true_goals), *((g, "tab:red") for g in task.false_goals)]:
-        ax.add_patch(patches.Circle((gx, gy), radius, color=colour, alpha=0.35))
+    goals = [*((g, "tab:green", "true goal") for g in task.true_goals), *((g, "tab:red", "false goal") for g in task.false_goals)]
+    for i, ((gx, gy), colour, label) in enumerate(goals):
+        first_of_its_kind = i in (0, len(task.true_goals))
+        ax.add_patch(patches.Circle((gx, gy), radius, color=colour, alpha=0.35, label=label if first_of_its_kind else None))
     ax.set_xlim(-0.05, ARENA_WIDTH + 0.05)
     ax.set_ylim(-0.05, ARENA_HEIGHT + 0.05)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)", fontsize=7)
     ax.set_ylabel("y (m)", fontsize=7)
     ax.tick_params(labelsize=6)
+
+
+def belief_caption(problem, particles: torch.Tensor, weights: torch.Tensor) -> str:
+    """The belief's probability of the upper floor: ``[N, 2], [N] -> str``."""
+    return f"P(upper floor) = {float((weights * (particles[:, 1] > MIDDLE_WALL_Y)).sum()):.2f}"
 
 
 def _spec():
@@ -292,6 +299,7 @@ def _spec():
                           "collection_time_s": 494.1, "training_time_s": 3724, "planning_time_s": 1.0},
         }},
         draw_world=draw_world,
+        belief_caption=belief_caption,
         optimum="voila.experiments.optimum:optimum_report",
         planning_reference="voila.envs.floor_positioning_pomdp_py:pomdp_py_model",
     )

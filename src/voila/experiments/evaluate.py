@@ -1,14 +1,21 @@
 """Evaluation runs: N episodes of a planner on a problem, their summary, JSON and a Markdown table.
 
-Finished episodes are appended to ``<json>.episodes.jsonl`` as they end, so an interrupted run
-resumes where it stopped (episodes of another configuration, model or planner option in that
-file are not reused), and the summary JSON is written only once every episode is done.
+Finished episodes are appended to ``<json>.episodes.jsonl`` as they end (:class:`EpisodeLog`).
+Episodes are independent and keyed by their seed, so a rerun takes the seeds it needs from the
+log and runs the others: an interrupted run resumes, a larger ``episodes`` extends it, a
+smaller one summarises fewer, and no finished episode is ever dropped. The log's header holds
+everything else that decides an episode (configuration but the seed range, the model's
+fingerprint, the planner's options); a log of another header is an error naming the
+difference, never overwritten. A last line torn by a crash mid-write is dropped (one line says
+so); any other damage is an error naming the file. The summary JSON is written only once every
+episode is done.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
@@ -17,19 +24,25 @@ import torch
 from tqdm import tqdm
 
 from voila.agent import run_episode, summarize
-from voila.baselines import episode_runner
+from voila.baselines import AGENTS, episode_runner
 from voila.belief import FilterConfig
-from voila.learning.io import write_text
-from voila.planning import make_planner
+from voila.learning.io import CorruptFileError, read_json, sha256_file, write_text
+from voila.planning import PLANNERS, make_planner
 from voila.pomdp import WorldModel
 from voila.problems import Problem
+
+# every name `voila evaluate --planner` takes: belief planners, then agents acting on observations
+PLANNER_NAMES = (*sorted(PLANNERS), *sorted(AGENTS))
+# EvaluationConfig fields kept out of the log's header: the seed range (episodes are keyed by their seed)
+# and the model's path (the header holds its fingerprint)
+RUN_KEYS = ("episodes", "seed", "model")
 
 
 @dataclass(frozen=True)
 class EvaluationConfig:
     """What an evaluation run does."""
 
-    planner: str = "greedy"  # planner name (voila.planning.PLANNERS)
+    planner: str = "vopp"  # planner or agent name (PLANNER_NAMES)
     model: str = "true"  # "true" (the simulator's model) or a learned model's directory
     episodes: int = 100  # number of test runs
     planning_time_s: float = 1.0  # planning budget per step
@@ -59,15 +72,32 @@ def resolve_world_model(problem: Problem, model: str, device: str = "cpu", dtype
 
 
 def model_fingerprint(model: str) -> str:
-    """A digest of a model directory's JSON files (configs, training summaries, checkpoint
-    pointers), so that an evaluation log of a retrained model is not resumed as if it were the
-    same model; ``"true"`` for the simulator's model."""
+    """A digest of what a model is, so that an evaluation log is reused for the same model and
+    for no other: ``"true"`` for the simulator's model; for a learned world model the sha256 of
+    its planning weights (the files, whose only metadata is each module's config) and of the
+    ``model.json`` fields that rebuild it; for an agent's run directory (rsac), of its newest
+    checkpoint's weights and config. Training times, paths and logs do not enter it, so a
+    retrained model with the same weights has the same fingerprint."""
     if model == "true":
         return "true"
-    digest = hashlib.sha256()
-    for path in sorted(Path(model).glob("*.json")):
-        digest.update(path.name.encode() + b"\0" + path.read_bytes())
-    return digest.hexdigest()[:16]
+    from voila.learning.world_model import COMPONENTS, is_image, read_model_meta
+
+    directory = Path(model)
+    if (directory / "model.json").is_file():
+        meta = read_model_meta(directory)
+        names = [n for n in COMPONENTS if not n.endswith("_diffusion")] + (["autoencoder"] if is_image(meta) else [])
+        described = {k: meta.get(k) for k in ("problem", "state_dim", "state_kinds", "obs_shape", "obs_dtype",
+                                              "num_actions")}
+        weights = {name: sha256_file(directory / f"{name}.safetensors") for name in names}
+    else:
+        from voila.baselines.checkpoint import latest_checkpoint
+
+        name = latest_checkpoint(directory)
+        header = read_json(directory / f"{name}.json")
+        described = {k: header.get(k) for k in ("config", "env")}
+        weights = {name: sha256_file(directory / f"{name}.safetensors")}
+    text = json.dumps({"model": described, "weights": weights}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def planner_options(planner) -> dict | None:
@@ -108,6 +138,95 @@ def filter_config(problem: Problem, config: EvaluationConfig) -> FilterConfig:
     return FilterConfig(**{**problem.spec.filter_options, **dict(config.filter_options), "lam": config.lam})
 
 
+def _differences(logged: dict, wanted: dict) -> list[str]:
+    """The keys (``outer.inner`` inside dicts) whose values differ between two headers."""
+    out = []
+    for key in sorted(set(logged) | set(wanted)):
+        a, b = logged.get(key), wanted.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [f"{key}.{inner}" for inner in _differences(a, b)]
+        elif a != b:
+            out.append(key)
+    return out
+
+
+class EpisodeLog:
+    """An evaluation's episode log, JSON lines: ``{"header": {...}}``, then one ``{"episode":
+    {"seed": ..., **totals}}`` per finished episode, appended as it ends. ``episodes`` maps the
+    seeds already logged to their records. Opening it repairs a last line torn by a crash (the
+    line is dropped, and one line on stderr says so); it raises :class:`CorruptFileError` for any
+    other damage and ``ValueError`` for a log of another header, both naming the file and what
+    to do, and then leaves the file as it was."""
+
+    def __init__(self, path: str | Path, header: dict):
+        self.path, self.header = Path(path), header
+        self.episodes: dict[int, dict] = {}
+        text = self._text() if self.path.is_file() else ""
+        # last: "" after a final newline; else a line cut short, or one complete but for its newline
+        *lines, last = text.split("\n")
+        records = self._records(lines)
+        torn = ""
+        if last.strip():
+            try:
+                records += self._records([last], first=len(lines) + 1)
+                lines.append(last)
+            except CorruptFileError:
+                torn = last
+        if records:
+            logged = {k: v for k, v in records[0].items() if k not in RUN_KEYS}  # older logs held them
+            if logged != header:
+                raise ValueError(f"{self.path} logs episodes of another run (its "
+                                 f"{', '.join(_differences(logged, header)[:6])} differ); log this run elsewhere "
+                                 "(another --json, or another --out for `voila experiment` and `voila demo`), or "
+                                 "move that log away to rerun its episodes")
+            for record in records[1:]:
+                self.episodes.setdefault(record["seed"], record)
+        if torn:
+            print(f"{self.path}: dropped its last line ({len(torn)} characters), cut short by a crash mid-write; "
+                  "that episode runs again", file=sys.stderr)
+        kept = "".join(line + "\n" for line in lines if line.strip()) if records else json.dumps({"header": header}) + "\n"
+        if kept != text:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            write_text(self.path, kept)
+
+    def _damaged(self, what: str) -> CorruptFileError:
+        return CorruptFileError(f"{self.path} is damaged: {what}; move it away (its episodes then run again) or "
+                                "restore it from a copy")
+
+    def _text(self) -> str:
+        try:
+            return self.path.read_text()
+        except UnicodeDecodeError as error:
+            raise self._damaged(f"it is not text ({error})") from None
+
+    def _records(self, lines: list[str], first: int = 1) -> list[dict]:
+        """The header (from line 1) and the episode records of ``lines`` (numbered from ``first``)."""
+        records = []
+        for number, line in enumerate(lines, first):
+            if not line.strip():
+                continue
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError as error:
+                raise self._damaged(f"line {number} is not JSON ({error})") from None
+            if number == 1:
+                if not isinstance(record, dict) or not isinstance(record.get("header"), dict):
+                    raise self._damaged("line 1 is not the log's header")
+                records.append(record["header"])
+                continue
+            episode = record.get("episode") if isinstance(record, dict) else None
+            if not isinstance(episode, dict) or not isinstance(episode.get("seed"), int):
+                raise self._damaged(f"line {number} is not an episode record")
+            records.append(episode)
+        return records
+
+    def append(self, episode: dict) -> None:
+        """Log a finished episode (``{"seed": ..., **totals}``)."""
+        self.episodes[int(episode["seed"])] = episode
+        with self.path.open("a") as f:
+            f.write(json.dumps({"episode": episode}) + "\n")
+
+
 def evaluate(
     problem: Problem,
     config: EvaluationConfig,
@@ -116,9 +235,15 @@ def evaluate(
     world_model: WorldModel | None = None,
     on_episode: Callable[[int, dict], None] | None = None,
 ) -> dict:
-    """Run ``config.episodes`` episodes; returns ``{**summary, "config": ..., "per_episode": [...]}``."""
+    """Run episodes ``config.seed .. config.seed + config.episodes - 1``, those not already in the
+    log beside ``json_path`` (see the module doc); returns ``{**summary, "config": ...,
+    "per_episode": [...]}``. ``on_episode(i, episode)`` is called after each episode run."""
+    if config.planner not in PLANNER_NAMES:
+        raise KeyError(f"unknown planner {config.planner!r}; known planners: {', '.join(PLANNER_NAMES)}")
     if config.episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {config.episodes}")
+    if json_path is not None and Path(json_path).is_dir():
+        raise IsADirectoryError(f"{json_path} is a directory; give the summary a file path")
     run_agent = episode_runner(problem, config.planner, config.model)  # None for a belief planner
     if run_agent is not None and config.model_dtype != "float32":
         raise ValueError(f"the model dtype applies to learned world models, not to the {config.planner!r} agent")
@@ -126,7 +251,8 @@ def evaluate(
         raise ValueError(f"workers apply to planners, not to the {config.planner!r} agent")
     if run_agent is None:
         world_model = world_model or resolve_world_model(problem, config.model, config.device, config.model_dtype)
-    header = {"problem": problem.name, "split": problem.split, **asdict(config),
+    header = {"problem": problem.name, "split": problem.split,
+              **{k: v for k, v in asdict(config).items() if k not in RUN_KEYS},
               "model_fingerprint": model_fingerprint(config.model)}
     options = planner_config_options(problem, config)
     filter_settings = filter_config(problem, config)
@@ -137,19 +263,16 @@ def evaluate(
         )
         header["planner_options"] = planner_options(probe)
     header = json.loads(json.dumps(header))  # as the log holds it (tuples become lists)
-    done: list[dict] = []
-    log_path = Path(str(json_path) + ".episodes.jsonl") if json_path else None
-    if log_path is not None:
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-        if log_path.exists():
-            lines = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
-            if lines and lines[0].get("header") == header:
-                done = [line["episode"] for line in lines[1:]][: config.episodes]
-        if not done:
-            log_path.write_text(json.dumps({"header": header}) + "\n")
+    log = EpisodeLog(str(json_path) + ".episodes.jsonl", header) if json_path is not None else None
+    seeds = range(config.seed, config.seed + config.episodes)
+    done = {seed: log.episodes[seed] for seed in seeds if log is not None and seed in log.episodes}
+    if done:
+        print(f"{log.path}: {len(done)} of the {config.episodes} episodes logged already; running the other "
+              f"{config.episodes - len(done)}", file=sys.stderr)
     bar = tqdm(total=config.episodes, initial=len(done), desc=f"{config.planner} on {problem.name}", disable=not progress)
-    for i in range(len(done), config.episodes):
-        seed = config.seed + i
+    for i, seed in enumerate(seeds):
+        if seed in done:
+            continue
         if run_agent is not None:
             result = run_agent(seed)
         else:
@@ -169,17 +292,19 @@ def evaluate(
                 seed=seed,
                 observe_start=config.observe_start,
             )
-        episode = {"index": i, "seed": seed, **result.totals()}
-        done.append(episode)
-        if log_path is not None:
-            with log_path.open("a") as f:
-                f.write(json.dumps({"episode": episode}) + "\n")
+        episode = {"seed": seed, **result.totals()}
+        done[seed] = episode
+        if log is not None:
+            log.append(episode)
         if on_episode is not None:
             on_episode(i, episode)
         bar.update(1)
-        bar.set_postfix(success=f"{sum(e['success'] for e in done)}/{len(done)}", ret=f"{episode['discounted_return']:.1f}")
+        bar.set_postfix(success=f"{sum(e['success'] for e in done.values())}/{len(done)}",
+                        ret=f"{episode['discounted_return']:.1f}")
     bar.close()
-    results = {**summarize(done), "config": header, "per_episode": done}
+    per_episode = [{**done[seed], "index": i} for i, seed in enumerate(seeds)]
+    results = {**summarize(per_episode), "config": {**header, **{k: getattr(config, k) for k in RUN_KEYS}},
+               "per_episode": per_episode}
     if json_path is not None:
         write_text(json_path, json.dumps(results, indent=2))
     return results

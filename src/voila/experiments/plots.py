@@ -1,57 +1,107 @@
-"""Figures a person would rather look at than read: belief evolution over an episode."""
+"""Figures a person can read without the code: a belief's evolution over an episode, and the
+learning curves of a trained model.
+
+Nothing here names a problem: what the world looks like (``ProblemSpec.draw_world``, its
+artists' ``label``s entering the legend), which state dimensions are drawn (``plot_dims``), the
+actions' names (``action_name``) and an optional one-line summary of a belief
+(``belief_caption(problem, particles [N, S], weights [N]) -> str``) come from the problem.
+"""
 
 from __future__ import annotations
 
+import json
 import math
+import textwrap
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from voila.agent import EpisodeResult
 from voila.problems import Problem
+
+# what each component's loss is (voila.learning: diffusion.py, distill.py, likelihood.py, autoencoder.py)
+LOSS_CAPTIONS = {
+    "transition_diffusion": "v_T, the transition denoiser: v-prediction MSE on normalised s' - s (1: predicting 0)",
+    "transition_distilled": "f_T, one-step transitions: MSE to the teacher's ODE sample from the same noise",
+    "observation_diffusion": "v_Z, the observation denoiser: v-prediction MSE on normalised o (or z; 1: predicting 0)",
+    "observation_distilled": "f_Z, one-step observations: MSE to the teacher's ODE sample from the same noise",
+    "likelihood": "l, the likelihood: InfoNCE cross-entropy of each true (s', o) pair among the batch's B (chance: log B)",
+    "autoencoder": "E and D, the image autoencoder: mean squared pixel error (pixels in [0, 1])",
+}
+
+
+def belief_figure(problem: Problem, result: EpisodeResult, max_panels: int = 12, title: str = ""):
+    """The figure of :func:`plot_belief_evolution` (a matplotlib ``Figure``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    if result.initial_particles is None or any(s.particles is None for s in result.steps):
+        raise ValueError("the episode has no recorded particles: run it with record_particles=True")
+    spec = problem.spec
+    # panel t: the belief the plan at t starts from, the true state s_t, the action taken at t
+    frames = [(0, result.initial_particles, result.steps[0].state if result.steps else None)]
+    frames += [(s.t + 1, s.particles, s.next_state) for s in result.steps]
+    if len(frames) > max_panels:
+        keep = np.unique(np.linspace(0, len(frames) - 1, max_panels).round().astype(int))
+        frames = [frames[k] for k in keep]
+    cols = min(4, len(frames))
+    rows = math.ceil(len(frames) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.4 * rows + 0.6), squeeze=False)
+    trajectory = np.array([result.steps[0].state] + [s.next_state for s in result.steps]) if result.steps else None
+    i, j = spec.plot_dims
+    caption = spec.belief_caption
+    for ax, (t, particles, state) in zip(axes.flat, frames):
+        if spec.draw_world is not None:
+            spec.draw_world(ax, problem)
+        else:
+            ax.set_xlabel(f"state dimension {i}", fontsize=7)
+            ax.set_ylabel(f"state dimension {j}", fontsize=7)
+            ax.tick_params(labelsize=6)
+        p = np.asarray(particles)
+        if trajectory is not None:
+            ax.plot(trajectory[: t + 1, i], trajectory[: t + 1, j], color="k", lw=0.8, zorder=2)
+            # hollow, under the particles: a belief collapsed onto the true state stays visible
+            ax.plot(trajectory[t, i], trajectory[t, j], marker="*", markersize=13, markerfacecolor="none",
+                    markeredgecolor="k", markeredgewidth=1.0, linestyle="none", zorder=3)
+        ax.scatter(p[:, i], p[:, j], s=2, alpha=0.3, color="tab:blue", linewidths=0, zorder=4)
+        action = f"action {spec.action_name(result.steps[t].action)}" if t < result.num_steps else "episode over"
+        lines = [f"t = {t}: {action}"]
+        if caption is not None:  # run_episode records the particles, not their weights: each counts alike
+            lines.append(caption(problem, torch.as_tensor(p, dtype=torch.float64), torch.full((len(p),), 1 / len(p))))
+        ax.set_title("\n".join(lines), fontsize=8)
+    handles = [Line2D([], [], marker="o", color="tab:blue", alpha=0.6, linestyle="none", markersize=4,
+                      label="belief particles"),
+               Line2D([], [], marker="*", markersize=10, markerfacecolor="none", markeredgecolor="k",
+                      linestyle="none", label="true state"),
+               Line2D([], [], color="k", lw=0.8, label="true path")]
+    for handle, label in zip(*axes.flat[0].get_legend_handles_labels()):  # what the problem's drawing labels
+        if label not in [h.get_label() for h in handles]:
+            handles.append(handle)
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+    outcome = "success" if result.success else "failure"
+    fig.suptitle(title or f"{problem.name}: belief evolution ({outcome}, {result.num_steps} steps, "
+                 f"discounted return {result.discounted_return:.1f})", fontsize=10)
+    _tidy(fig, axes, len(frames), bottom=0.5 / (2.4 * rows + 0.6))
+    return fig
 
 
 def plot_belief_evolution(
     problem: Problem, result: EpisodeResult, path: str | Path, max_panels: int = 12, title: str = ""
 ) -> Path:
-    """One panel per step (evenly thinned to ``max_panels``): particles (blue), the true state
-    (black star) and the path so far. Needs an episode run with ``record_particles=True``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if result.initial_particles is None or any(s.particles is None for s in result.steps):
-        raise ValueError("the episode has no recorded particles: run it with record_particles=True")
-    frames = [(0, result.initial_particles, result.steps[0].state if result.steps else None)]
-    frames += [(s.t + 1, s.particles, s.next_state) for s in result.steps]
-    if len(frames) > max_panels:
-        keep = np.unique(np.linspace(0, len(frames) - 1, max_panels).round().astype(int))
-        frames = [frames[i] for i in keep]
-    cols = min(4, len(frames))
-    rows = math.ceil(len(frames) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 1.9 * rows), squeeze=False)
-    trajectory = np.array([result.steps[0].state] + [s.next_state for s in result.steps]) if result.steps else None
-    i, j = problem.spec.plot_dims
-    for ax, (t, particles, state) in zip(axes.flat, frames):
-        if problem.spec.draw_world is not None:
-            problem.spec.draw_world(ax, problem)
-        p = np.asarray(particles)
-        ax.scatter(p[:, i], p[:, j], s=1, alpha=0.3, color="tab:blue", linewidths=0)
-        if trajectory is not None:
-            ax.plot(trajectory[: t + 1, i], trajectory[: t + 1, j], color="k", lw=0.8)
-            ax.plot(trajectory[t, i], trajectory[t, j], marker="*", color="k", markersize=8)
-        ax.set_title(f"t = {t}", fontsize=9)
-    outcome = "success" if result.success else "failure"
-    fig.suptitle(title or f"{problem.name}: belief evolution ({outcome}, {result.num_steps} steps, "
-                 f"discounted return {result.discounted_return:.1f})", fontsize=10)
-    return _save(fig, axes, len(frames), path)
+    """One panel per step (evenly thinned to ``max_panels``) of an episode run with
+    ``record_particles=True``: the world as the problem draws it, the belief's particles (blue,
+    drawn over the hollow star of the true state, so a collapsed belief stays visible), the path so
+    far, and in each panel's title the action taken and the problem's ``belief_caption`` where it
+    has one; a legend names every mark. Writes a PNG to ``path`` (folders created)."""
+    return _save(belief_figure(problem, result, max_panels, title), path)
 
 
-def plot_learning_curves(model_dir: str | Path, path: str | Path) -> Path:
-    """One panel per trained component: its loss (from ``MODEL_DIR/logs/NAME.jsonl``) vs step."""
-    import json
-
+def learning_curves_figure(model_dir: str | Path):
+    """The figure of :func:`plot_learning_curves` (a matplotlib ``Figure``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -62,28 +112,46 @@ def plot_learning_curves(model_dir: str | Path, path: str | Path) -> Path:
         raise FileNotFoundError(f"no loss logs (logs/*.jsonl) in {model_dir}: train a model there first")
     cols = min(3, len(logs))
     rows = math.ceil(len(logs) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.8 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.2 * rows), squeeze=False)
     for ax, log in zip(axes.flat, logs):
         entries = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
-        steps = [e["step"] for e in entries if "loss" in e]
-        losses = [e["loss"] for e in entries if "loss" in e]
-        ax.plot(steps, losses, lw=1)
-        if losses and min(losses) > 0:
+        steps = [e["step"] for e in entries]
+        ax.plot(steps, [e["loss"] for e in entries], lw=0.8, alpha=0.3, color="tab:blue", label="loss of a batch")
+        ax.plot(steps, [e["loss_ema"] for e in entries], lw=1.5, color="tab:blue", label="smoothed (EMA, 0.98)")
+        held = [(e["step"], e["heldout_loss"]) for e in entries if "heldout_loss" in e]
+        if held:
+            ax.plot(*zip(*held), lw=1.5, color="tab:orange", marker=".", label="held-out rows")
+        losses = [e["loss"] for e in entries] + [loss for _, loss in held]
+        if min(losses) > 0 and max(losses) > 10 * min(losses):
             ax.set_yscale("log")
-        ax.set_title(log.stem, fontsize=9)
-        ax.set_xlabel("step")
-        ax.set_ylabel("loss")
+        ax.set_title("\n".join([log.stem, *textwrap.wrap(LOSS_CAPTIONS.get(log.stem, ""), 62)]), fontsize=7)
+        ax.set_xlabel("optimiser step", fontsize=8)
+        ax.set_ylabel("loss", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
-    return _save(fig, axes, len(logs), path)
+    _tidy(fig, axes, len(logs))
+    return fig
 
 
-def _save(fig, axes, used: int, path: str | Path) -> Path:
-    """Hide the grid's unused panels, lay out, write a PNG (folders created), close."""
-    import matplotlib.pyplot as plt
+def plot_learning_curves(model_dir: str | Path, path: str | Path) -> Path:
+    """One panel per trained component (from ``MODEL_DIR/logs/NAME.jsonl``): its loss per batch
+    (faint), smoothed, on held-out rows where the training logged it, against the optimiser step,
+    with a line saying what the loss is. Writes a PNG to ``path`` (folders created)."""
+    return _save(learning_curves_figure(model_dir), path)
 
+
+def _tidy(fig, axes, used: int, bottom: float = 0.0) -> None:
+    """Hide the grid's unused panels and lay out, keeping ``bottom`` (a figure fraction) free."""
     for ax in list(axes.flat)[used:]:
         ax.axis("off")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, bottom, 1, 1))
+
+
+def _save(fig, path: str | Path) -> Path:
+    """Write ``fig`` as a PNG (folders created) and close it."""
+    import matplotlib.pyplot as plt
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

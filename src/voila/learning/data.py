@@ -17,13 +17,15 @@ field               shape / dtype              meaning
 
 The simulator runs in float64; rows are stored in float32. A dataset is a directory with
 ``dataset.safetensors`` (arrays, and the JSON header in its metadata) and ``header.json`` (the
-same header, for people). Both are written atomically; loading checks the header, shapes,
-dtypes and finiteness and says what is wrong.
+same header, for people, plus the ``sha256`` of ``dataset.safetensors``, written after it). Both
+are written atomically; loading checks the sha256, the header, shapes, dtypes and finiteness, and
+says what is wrong and the ``voila collect`` command that recreates the dataset.
 """
 
 from __future__ import annotations
 
 import math
+import shlex
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,7 +33,7 @@ from pathlib import Path
 
 import torch
 
-from voila.learning.io import CorruptFileError, read_tensors, write_json, write_tensors
+from voila.learning.io import CorruptFileError, check_sha256, read_json, read_tensors, write_json, write_tensors
 from voila.pomdp import Task, WorldModel
 
 DATASET_VERSION = 1
@@ -216,26 +218,51 @@ def collect_problem(problem, num_transitions: int, seed: int = 0, num_envs: int 
                    start_states=problem.sample_start_states, state_kinds=problem.state_kinds, split=problem.split)
 
 
+def collect_command(header: dict, directory: str | Path) -> str:
+    """The ``voila collect`` command that writes the dataset of ``header`` into ``directory``."""
+    words = ["voila", "collect", str(header.get("problem", "PROBLEM")), "--transitions",
+             str(header.get("num_transitions", "N")), "--seed", str(header.get("seed", 0))]
+    for flag, key in (("--split", "split"), ("--envs", "num_envs"), ("--episode-length", "episode_length")):
+        if header.get(key) is not None:
+            words += [flag, str(header[key])]
+    return shlex.join([*words, "--out", str(directory)])
+
+
 def save_dataset(data: Dataset, directory: str | Path) -> Path:
-    """Write ``data`` to ``directory`` (created) atomically; returns the safetensors path."""
+    """Write ``data`` to ``directory`` (created) atomically, then ``header.json`` with the data's
+    sha256; returns the safetensors path."""
     directory = Path(directory)
     validate(data, source=str(directory))
     path = directory / DATASET_FILE
-    write_tensors(path, {f: getattr(data, f) for f in FIELDS}, metadata=data.header)
-    write_json(directory / HEADER_FILE, data.header)
+    digest = write_tensors(path, {f: getattr(data, f) for f in FIELDS}, metadata=data.header)
+    write_json(directory / HEADER_FILE, {**data.header, "sha256": digest})
     return path
 
 
 def load_dataset(directory: str | Path) -> Dataset:
-    """Read and check a dataset directory (or its ``dataset.safetensors``)."""
+    """Read and check a dataset directory (or its ``dataset.safetensors``): the data's sha256
+    against ``header.json``'s (datasets written before it was recorded have none), then the header,
+    shapes, dtypes and values; :class:`CorruptFileError` names the file and the command that
+    recreates it."""
     directory = Path(directory)
     path = directory if directory.suffix == ".safetensors" else directory / DATASET_FILE
     if not path.is_file():
         raise FileNotFoundError(f"no dataset at {path}; create one with `voila collect PROBLEM --out DIR`")
-    tensors, header = read_tensors(path)
+    header_path = path.parent / HEADER_FILE
+    recorded = {}
+    if header_path.is_file():
+        try:
+            recorded = read_json(header_path)
+        except CorruptFileError as error:
+            raise CorruptFileError(f"{error}; recreate the dataset with `voila collect PROBLEM --out {path.parent}`") \
+                from error
+    fix = f"recreate it with `{collect_command(recorded, path.parent)}`"
+    if "sha256" in recorded:
+        check_sha256(path, recorded["sha256"], header_path, fix)
+    tensors, header = read_tensors(path, fix=fix)
     missing = [f for f in FIELDS if f not in tensors]
     if missing:
-        raise CorruptFileError(f"{path} lacks the arrays {missing}")
+        raise CorruptFileError(f"{path} lacks the arrays {missing}; {fix}")
     data = Dataset(*(tensors[f] for f in FIELDS), header=header)
     validate(data, source=str(path))
     return data

@@ -3,13 +3,16 @@
 Never pickle. Every write goes to a temporary file in the destination's directory, is flushed
 to disk, then renamed over the destination with ``os.replace`` (atomic on POSIX), so an
 interrupted write leaves either the old file or none, never a truncated one.
-Every read names the file and what is wrong with it. An optimiser's state goes into
-safetensors as flat tensors (:func:`flatten_optimizer`, :func:`unflatten_optimizer`), its param
-groups into JSON.
+Every read names the file and what is wrong with it. Weights and datasets are checked by
+content: :func:`write_tensors` returns the sha256 of the bytes it wrote, their JSON companion
+records it (written after the data), and :func:`check_sha256` compares a file with it. An
+optimiser's state goes into safetensors as flat tensors (:func:`flatten_optimizer`,
+:func:`unflatten_optimizer`), its param groups into JSON.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -19,8 +22,9 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save
 
-__all__ = ["CorruptFileError", "flatten_optimizer", "read_json", "read_tensors", "unflatten_optimizer", "write_json",
-           "write_tensors", "write_text"]
+__all__ = ["CorruptFileError", "check_sha256", "flatten_optimizer", "read_json", "read_tensors", "sha256_file",
+           "unflatten_optimizer", "write_json", "write_tensors", "write_text"]
+_CHUNK = 1 << 20
 
 
 class CorruptFileError(ValueError):
@@ -29,6 +33,8 @@ class CorruptFileError(ValueError):
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a directory; give a file path to write to")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -46,20 +52,43 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
-def write_tensors(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict | None = None) -> None:
-    """Write ``tensors`` (contiguous CPU copies) and a JSON ``metadata`` dict atomically as safetensors.
+def sha256_file(path: str | Path) -> str:
+    """The hex sha256 of the file at ``path``."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(_CHUNK), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
-    The metadata is stored as one JSON string under the safetensors metadata key ``"json"``.
+
+def check_sha256(path: str | Path, expected: str, recorded_in: str | Path, fix: str) -> None:
+    """Raise :class:`CorruptFileError` naming ``path``, ``recorded_in`` (where ``expected`` was
+    recorded) and ``fix`` (what recreates the file) unless the file's sha256 is ``expected``."""
+    actual = sha256_file(path)
+    if actual != expected:
+        raise CorruptFileError(f"{path} is damaged or altered: its sha256 {actual[:12]}... is not the "
+                               f"{str(expected)[:12]}... recorded in {recorded_in}; {fix}")
+
+
+def write_tensors(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict | None = None) -> str:
+    """Write ``tensors`` (contiguous CPU copies) and a JSON ``metadata`` dict atomically as
+    safetensors; returns the sha256 of the file written.
+
+    The metadata is stored as one JSON string under the safetensors metadata key ``"json"``. The
+    same tensors and metadata give the same bytes, so the same sha256.
     """
     cpu = {k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}
     meta = {"json": json.dumps(metadata or {}, sort_keys=True)}
-    _atomic_write_bytes(Path(path), save(cpu, metadata=meta))
+    data = save(cpu, metadata=meta)
+    _atomic_write_bytes(Path(path), data)
+    return hashlib.sha256(data).hexdigest()
 
 
-def read_tensors(path: str | Path, device: str | torch.device = "cpu") -> tuple[dict[str, torch.Tensor], dict]:
+def read_tensors(path: str | Path, device: str | torch.device = "cpu",
+                 fix: str = "delete it and recreate it") -> tuple[dict[str, torch.Tensor], dict]:
     """Read a file written by :func:`write_tensors`: ``(tensors, metadata)``.
 
-    Raises ``FileNotFoundError`` if missing and :class:`CorruptFileError` if unreadable.
+    Raises ``FileNotFoundError`` if missing and :class:`CorruptFileError` (ending with ``fix``) if unreadable.
     """
     path = Path(path)
     if not path.is_file():
@@ -72,7 +101,7 @@ def read_tensors(path: str | Path, device: str | torch.device = "cpu") -> tuple[
             raw = (f.metadata() or {}).get("json", "{}")
         metadata = json.loads(raw)
     except (SafetensorError, OSError, json.JSONDecodeError, RuntimeError, ValueError) as error:
-        raise CorruptFileError(f"{path} is not a readable safetensors file ({error}); delete it and recreate it") from error
+        raise CorruptFileError(f"{path} is not a readable safetensors file ({error}); {fix}") from error
     return tensors, metadata
 
 

@@ -3,10 +3,13 @@
 State on disk for a component ``NAME`` in the model directory:
 - ``checkpoints/NAME.ckpt.safetensors``: weights, optimiser moments, step and elapsed seconds,
   written atomically at least every ``checkpoint_every_s`` seconds; resumed from if present;
-- ``logs/NAME.jsonl``: one row per ``log_every`` steps (step, loss, lr, elapsed_s); on resume the
-  rows after the checkpoint's step are dropped so the log matches the weights;
-- ``NAME.safetensors`` + ``NAME.json``: the finished weights and the module's config; a finished
-  component is not retrained.
+- ``logs/NAME.jsonl``: one row per ``log_every`` steps (step, loss, loss_ema, lr, elapsed_s, and
+  heldout_loss where the caller gives a held-out loss); on resume the rows after the
+  checkpoint's step are dropped so the log matches the weights;
+- ``NAME.safetensors`` + ``NAME.json``: the finished weights (with the module's config as their
+  only metadata, so equal weights make equal files) and, written after them, the module's
+  config, training summary and the weights' ``sha256``, checked on load; a finished component
+  is not retrained.
 Batches are drawn with a generator seeded by (seed, step), so a resumed run draws the same
 batches as an uninterrupted one.
 """
@@ -24,7 +27,11 @@ from torch import nn
 from tqdm import tqdm
 
 from voila.learning.config import ComponentConfig
-from voila.learning.io import flatten_optimizer, read_json, read_tensors, unflatten_optimizer, write_json, write_tensors
+from voila.learning.io import (CorruptFileError, check_sha256, flatten_optimizer, read_json, read_tensors,
+                              unflatten_optimizer, write_json, write_tensors)
+
+# what to do about a damaged component file, where the command that made the model is not known
+RETRAIN = "delete it and its .json, then rerun the `voila train` command that made the model (it retrains that component)"
 
 
 def lr_at(step: int, cfg: ComponentConfig) -> float:
@@ -40,27 +47,45 @@ def component_done(directory: Path, name: str) -> bool:
 
 
 def save_component(directory: Path, name: str, module: nn.Module, meta: dict) -> None:
-    """Finished weights (safetensors) then their config (JSON), both atomic."""
-    write_tensors(directory / f"{name}.safetensors", module.state_dict(), metadata=meta)
-    write_json(directory / f"{name}.json", meta)
+    """Finished weights (safetensors, ``meta["module"]`` as metadata) then ``meta`` with their
+    ``sha256`` (JSON), both atomic."""
+    digest = write_tensors(directory / f"{name}.safetensors", module.state_dict(), metadata={"module": meta.get("module")})
+    write_json(directory / f"{name}.json", {**meta, "sha256": digest})
 
 
-def load_component(directory: Path, name: str, module: nn.Module, device="cpu") -> dict:
-    """Load ``NAME.safetensors`` into ``module`` (strict) and return ``NAME.json``."""
-    meta = read_json(directory / f"{name}.json")
-    tensors, _ = read_tensors(directory / f"{name}.safetensors", device=device)
+def load_component(directory: Path, name: str, module: nn.Module, device="cpu", fix: str = RETRAIN) -> dict:
+    """Load ``NAME.safetensors`` into ``module`` (strict) and return ``NAME.json``; the weights are
+    first checked against the sha256 that ``NAME.json`` records (components saved before it was
+    recorded have none), a mismatch raising :class:`CorruptFileError` with ``fix``."""
+    json_path, weights = directory / f"{name}.json", directory / f"{name}.safetensors"
+    meta = read_json(json_path)
+    if "sha256" in meta:
+        check_sha256(weights, meta["sha256"], json_path, fix)
+    tensors, _ = read_tensors(weights, device=device, fix=fix)
     expected = module.state_dict()
     missing = sorted(set(expected) - set(tensors))
     if missing:
-        raise ValueError(f"{directory / name}.safetensors lacks {missing[:5]}")
+        raise CorruptFileError(f"{weights} lacks {missing[:5]}; {fix}")
     for k, v in expected.items():
         if tuple(tensors[k].shape) != tuple(v.shape):
-            raise ValueError(f"{directory / name}.safetensors: {k} has shape {list(tensors[k].shape)}, "
-                             f"the config {name}.json implies {list(v.shape)}")
+            raise CorruptFileError(f"{weights}: {k} has shape {list(tensors[k].shape)}, the config {json_path.name} "
+                                   f"implies {list(v.shape)}; {fix}")
         if tensors[k].is_floating_point() and not bool(torch.isfinite(tensors[k]).all()):
-            raise ValueError(f"{directory / name}.safetensors: {k} contains NaN or infinite values")
+            raise CorruptFileError(f"{weights}: {k} contains NaN or infinite values; {fix}")
     module.load_state_dict({k: tensors[k] for k in expected})
     return meta
+
+
+def _heldout_loss(module: nn.Module, heldout: Callable[[torch.Generator], torch.Tensor], device: torch.device,
+                  amp: bool, seed: int) -> float:
+    """``heldout``'s loss without gradients, ``module`` in eval mode meanwhile, its noise from a
+    generator seeded by ``seed`` alone."""
+    module.eval()
+    try:
+        with torch.no_grad(), torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
+            return float(heldout(torch.Generator(device=device).manual_seed(seed + 7)).float())
+    finally:
+        module.train()
 
 
 def fit(
@@ -75,10 +100,13 @@ def fit(
     log_every: int = 50,
     meta: dict | None = None,
     params: list[nn.Parameter] | None = None,
+    heldout: Callable[[torch.Generator], torch.Tensor] | None = None,
 ) -> dict:
     """Train ``module`` by minimising ``loss_fn(batch_index [B], generator)``; returns a summary.
 
     ``params``: the trainable parameters (default: all of ``module``'s that require grad).
+    ``heldout(generator) -> loss``: the same loss on rows not trained on, logged as
+    ``heldout_loss`` in every log row (its generator seeded alike each time, so rows compare).
     Runs on the device of ``module``'s parameters (batch indices and noise are drawn there; the
     tensors ``loss_fn`` indexes must live there too), under bfloat16 autocast for that device
     type when ``cfg.amp``. Saves ``NAME.safetensors`` / ``NAME.json`` (with ``meta``) at the end.
@@ -136,8 +164,11 @@ def fit(
             bar.update(1)
             elapsed = elapsed_before + time.perf_counter() - t0
             if step % log_every == 0 or step == cfg.steps - 1:
-                log.write(json.dumps({"step": step + 1, "loss": value, "loss_ema": running,
-                                      "lr": lr_at(step, cfg), "elapsed_s": round(elapsed, 3)}) + "\n")
+                row = {"step": step + 1, "loss": value, "loss_ema": running, "lr": lr_at(step, cfg),
+                       "elapsed_s": round(elapsed, 3)}
+                if heldout is not None:
+                    row["heldout_loss"] = _heldout_loss(module, heldout, device, cfg.amp, seed)
+                log.write(json.dumps(row) + "\n")
                 log.flush()
                 bar.set_postfix(loss=f"{running:.4g}")
             if time.perf_counter() - last_ckpt > checkpoint_every_s and step < cfg.steps - 1:

@@ -15,12 +15,15 @@ A model directory holds ``model.json`` (dimensions, state kinds, observation dty
 training config, dataset header) and one ``NAME.safetensors`` + ``NAME.json`` per component
 (``transition_diffusion``, ``transition_distilled``, ``observation_diffusion``,
 ``observation_distilled``, ``likelihood``, ``autoencoder`` for images). :func:`load_world_model`
-rebuilds the modules from the JSON and loads the weights strictly (shapes and finiteness checked).
+rebuilds the modules from the JSON and loads the weights strictly (sha256, shapes and finiteness
+checked; a damaged file is named with the ``voila train`` command that retrains it).
 """
 
 from __future__ import annotations
 
+import json
 import math
+import shlex
 from pathlib import Path
 
 import torch
@@ -290,6 +293,39 @@ def read_model_meta(directory: str | Path) -> dict:
     return meta
 
 
+def _changes(config: dict, base: dict) -> dict:
+    """The entries of ``config`` that differ from ``base`` (nested dicts compared entry by entry)."""
+    out = {}
+    for key, value in config.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            inner = _changes(value, base[key])
+            if inner:
+                out[key] = inner
+        elif base.get(key) != value:
+            out[key] = value
+    return out
+
+
+def train_command(meta: dict, directory: str | Path) -> str:
+    """The ``voila train`` command that trains the model ``meta`` (its ``model.json``) into
+    ``directory``: its dataset, profile and seed, and as ``--override`` what its config changes
+    from that profile (with the problem's own training settings)."""
+    from voila.learning.config import PROFILES, profile_config
+    from voila.problems import REGISTRY, spec
+
+    config = meta["train_config"]
+    profile = str(config["profile"]).split("+")[0]
+    words = ["voila", "train", meta["problem"], "--data", meta.get("dataset_dir") or "DATA_DIR", "--out",
+             str(directory), "--profile", profile, "--seed", str(config["seed"])]
+    if profile in PROFILES:
+        problem_override = spec(meta["problem"]).train_override if meta["problem"] in REGISTRY else None
+        changes = _changes(config, profile_config(profile, config["seed"], problem_override).to_dict())
+        changes.pop("profile", None)
+        if changes:
+            words += ["--override", json.dumps(changes, sort_keys=True)]
+    return shlex.join(words)
+
+
 def load_world_model(directory: str | Path, device: str | torch.device = "cpu", dtype: str | torch.dtype = "float32",
                      diffusion: bool = False, sampler: str = "distilled", ode_steps: int = 25) -> LearnedWorldModel:
     """The learned :class:`LearnedWorldModel` in ``directory`` (written by ``voila train``).
@@ -310,11 +346,13 @@ def load_world_model(directory: str | Path, device: str | torch.device = "cpu", 
     components = build_components(meta, cfg)
     diffusion = diffusion or sampler == "diffusion"
     wanted = [n for n in components if diffusion or not n.endswith("_diffusion")]
+    retrain = train_command(meta, directory)
     for name in wanted:
         if not component_done(directory, name):
             raise FileNotFoundError(f"{directory} lacks the trained component {name!r} "
-                                    f"(is training finished? rerun `voila train` to resume)")
-        load_component(directory, name, components[name])
+                                    f"(is training finished? resume it with `{retrain}`)")
+        files = shlex.join([str(directory / f"{name}.safetensors"), str(directory / f"{name}.json")])
+        load_component(directory, name, components[name], fix=f"retrain it: `rm {files} && {retrain}`")
     components = {n: components[n].to(device).eval().requires_grad_(False) for n in wanted}
     if "likelihood" in components:
         components["likelihood"].autoencoder = [components.get("autoencoder")]

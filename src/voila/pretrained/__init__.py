@@ -3,8 +3,9 @@
 By convention the directory of problem ``NAME`` is ``voila/pretrained/NAME/``. It holds what
 planning needs of a ``voila train`` model directory (``model.json`` and, per component used by
 :func:`voila.load_world_model` with ``diffusion=False``, ``NAME.safetensors`` + ``NAME.json``:
-``transition_distilled``, ``observation_distilled``, ``likelihood``), without the diffusion
-teachers, checkpoints or loss logs, and a ``MANIFEST.json``:
+``transition_distilled``, ``observation_distilled``, ``likelihood``, each ``NAME.json`` with its
+weights' sha256, as ``voila train`` writes it), without the diffusion teachers, checkpoints or
+loss logs, and a ``MANIFEST.json``:
 
 - ``files``: the sha256 of every other file of the directory;
 - ``fingerprint``: the sha256 of the sorted ``name sha256`` lines of ``files``;
@@ -24,14 +25,13 @@ import json
 import shutil
 from pathlib import Path
 
-from voila.learning.io import CorruptFileError, write_json
+from voila.learning.io import CorruptFileError, sha256_file, write_json
 
 ROOT = Path(__file__).resolve().parent  # voila/pretrained/: one subdirectory per problem
 MANIFEST = "MANIFEST.json"
 MANIFEST_FORMAT = "voila-pretrained-model"
 MANIFEST_VERSION = 1
 PLANNING_COMPONENTS = ("transition_distilled", "observation_distilled", "likelihood")  # what planning loads
-_CHUNK = 1 << 20
 
 __all__ = ["MANIFEST", "PLANNING_COMPONENTS", "ROOT", "PretrainedModelError", "available", "fingerprint",
            "load_pretrained", "pretrained_dir", "read_manifest", "reproduce_commands", "ship", "verify"]
@@ -39,15 +39,6 @@ __all__ = ["MANIFEST", "PLANNING_COMPONENTS", "ROOT", "PretrainedModelError", "a
 
 class PretrainedModelError(CorruptFileError):
     """A shipped model's directory is missing, incomplete or altered (its message is one line)."""
-
-
-def sha256_file(path: Path) -> str:
-    """The hex sha256 of the file at ``path``."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(_CHUNK), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def fingerprint(files: dict[str, str]) -> str:
@@ -151,10 +142,10 @@ def ship(model_dir: str | Path, reproduce: list[str], root: str | Path = ROOT, d
     that made the model), the dataset header and the training summary. ``dataset_dir``
     replaces model.json's absolute dataset path (e.g. the collect command's ``--out``).
     Replaces an existing directory of that problem; returns it."""
-    from voila.learning.world_model import read_model_meta
+    from voila.learning.world_model import load_world_model
 
     model_dir = Path(model_dir)
-    meta = read_model_meta(model_dir)
+    meta = load_world_model(model_dir).meta  # the components checked against their sha256: nothing damaged is shipped
     problem = meta["problem"]
     target = Path(root) / problem
     staging = Path(root) / f".{problem}.staging"
@@ -165,8 +156,6 @@ def ship(model_dir: str | Path, reproduce: list[str], root: str | Path = ROOT, d
     for name in PLANNING_COMPONENTS:
         for suffix in (".safetensors", ".json"):
             source = model_dir / f"{name}{suffix}"
-            if not source.is_file():
-                raise FileNotFoundError(f"{source} is missing: {model_dir} is not a finished model")
             shutil.copyfile(source, staging / source.name)
     files = {p.name: sha256_file(p) for p in sorted(staging.iterdir())}
     summary_path = model_dir / "training_summary.json"

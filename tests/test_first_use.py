@@ -270,24 +270,28 @@ def test_ctrl_c_during_training_says_what_was_saved_and_how_to_resume(workspace,
             "--threads", "1"]
     checkpoint = out / "checkpoints" / "transition_diffusion.ckpt.safetensors"
 
-    def interrupt(proc: subprocess.Popen, ready) -> tuple[int, str, str]:
-        watchdog = threading.Timer(60, proc.kill)
+    def start(command: list[str], log: Path) -> subprocess.Popen:
+        # stderr (the progress bars) goes to a file: a pipe nobody reads fills and stalls the child
+        return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=log.open("w"), text=True, env=ENV)
+
+    def interrupt(proc: subprocess.Popen, ready, log: Path) -> tuple[int, str, str]:
+        watchdog = threading.Timer(120, proc.kill)
         watchdog.start()
         try:
             ready(proc)
             proc.send_signal(signal.SIGINT)
-            stdout, stderr = proc.communicate()
+            stdout, _ = proc.communicate()
         finally:
             watchdog.cancel()
-        return proc.returncode, stdout, stderr
+        return proc.returncode, stdout, log.read_text()
 
     def checkpointed(proc):
         while not checkpoint.is_file() and proc.poll() is None:
             threading.Event().wait(0.1)
 
     command = [sys.executable, "-m", "voila.cli", *map(str, args)]
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
-    code, stdout, stderr = interrupt(proc, checkpointed)
+    proc = start(command, tmp_path / "first.log")
+    code, stdout, stderr = interrupt(proc, checkpointed, tmp_path / "first.log")
     assert code == 130 and "Traceback" not in stdout + stderr, stderr
     (message,) = [line for line in stderr.splitlines() if "interrupted" in line]
     assert str(out) in message and "checkpoint" in message
@@ -301,9 +305,8 @@ def test_ctrl_c_during_training_says_what_was_saved_and_how_to_resume(workspace,
                 assert int(re.search(r"step (\d+)", line).group(1)) > 0
                 return
 
-    proc = subprocess.Popen([sys.executable, "-m", "voila.cli", *shlex.split(resume)[1:]], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=ENV)
-    code, _, stderr = interrupt(proc, resumed)
+    proc = start([sys.executable, "-m", "voila.cli", *shlex.split(resume)[1:]], tmp_path / "second.log")
+    code, _, stderr = interrupt(proc, resumed, tmp_path / "second.log")
     assert code == 130 and "Traceback" not in stderr
 
 
@@ -353,7 +356,8 @@ def test_the_figures_say_what_they_show(workspace, tmp_path):
     likelihood, transition = fig.axes[:2]
     assert [line.get_label() for line in likelihood.lines] == ["loss of a batch", "smoothed (EMA, 0.98)",
                                                                "held-out rows"]
-    assert len(transition.lines) == 2  # no held-out loss logged there
+    # voila train logs the transition denoiser's held-out loss too
+    assert [line.get_label() for line in transition.lines][-1] == "held-out rows"
     assert "InfoNCE" in likelihood.get_title() and "v-prediction" in transition.get_title()
 
 

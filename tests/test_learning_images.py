@@ -59,12 +59,7 @@ def tiny():
         distill_ode_steps=4, distill_targets_per_row=1, latent_dim=8)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_rgb_images_channels_first_end_to_end(tmp_path):

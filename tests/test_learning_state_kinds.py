@@ -29,12 +29,7 @@ def tiny(transition_steps=300, other_steps=40):
         distill_ode_steps=4, distill_targets_per_row=1)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 # --- the layout itself: exact --------------------------------------------------------------------

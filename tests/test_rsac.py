@@ -53,12 +53,7 @@ def _memory_trainer(run_dir, **overrides) -> RSACTrainer:
     return RSACTrainer(CueMemoryEnv, config, run_dir, "cue", MEMORY_STEPS, progress=False)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_recurrent_agent_solves_the_memory_task_and_a_memoryless_one_cannot(tmp_path):

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from voila.commands.evaluate import apply_threads
 from voila.commands.experiment import add_experiment_options, config_from
-from voila.experiments.pipeline import ExperimentConfig, column, evaluation, run_experiment, tables
+from voila.experiments.pipeline import ExperimentConfig, belief_figure, column, evaluation, run_experiment, tables
 from voila.problems import DEFAULT_PROBLEM
 
 DEMO = ExperimentConfig(episodes=5, variant_episodes=0, planning_time_s=0.5)  # `voila demo --train`
@@ -78,13 +78,7 @@ def training_help(manifest: dict, cfg: ExperimentConfig) -> str:
 def run_shipped(cfg: ExperimentConfig, out: Path) -> dict:
     """``cfg.episodes`` test runs per model with the shipped model and the true one, the table,
     the belief figure of one learned-model episode and ``results.{json,md,csv}`` in ``out``."""
-    import torch
-
-    from voila.agent import run_episode
-    from voila.experiments.evaluate import EvaluationConfig, filter_config, planner_config_options
-    from voila.experiments.plots import plot_belief_evolution
     from voila.learning.io import write_text
-    from voila.planning import make_planner
     from voila.pretrained import load_pretrained
     from voila.problems import make
 
@@ -113,17 +107,8 @@ def run_shipped(cfg: ExperimentConfig, out: Path) -> dict:
     md = (f"{cfg.problem}, shipped model: {cfg.episodes} test runs per model, {cfg.planning_time_s} s planning "
           f"per step\n\n{md}\n")
 
-    # the figure: test run 0 again on the shipped model, its particles recorded
-    figure_config = EvaluationConfig(planner=cfg.planner, lam=cfg.lam, planner_options=cfg.planner_options,
-                                     filter_options=cfg.filter_options)
-    planner = make_planner(cfg.planner, problem.task, learned, seed=cfg.seed, lam=cfg.lam, workers=cfg.workers,
-                           options=planner_config_options(problem, figure_config))
-    belief = problem.initial_belief(cfg.num_particles, generator=torch.Generator(cfg.device).manual_seed(cfg.seed + 2),
-                                    device=cfg.device)
-    episode = run_episode(problem, planner, learned, belief, planning_time_s=cfg.planning_time_s,
-                          filter_config=filter_config(problem, figure_config), seed=cfg.seed, record_particles=True)
-    figure = plot_belief_evolution(problem, episode, out / "belief_evolution.png",
-                                   title=f"{cfg.problem}, shipped learned model ({profile}), test run 0")
+    figure = belief_figure(cfg, problem, learned, out / "belief_evolution.png",
+                           title=f"{cfg.problem}, shipped learned model ({profile}), test run 0")
 
     strip = lambda e: {k: v for k, v in e.items() if k != "per_episode"}  # noqa: E731
     results = {

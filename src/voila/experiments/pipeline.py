@@ -121,6 +121,20 @@ def tables(columns: dict[str, dict]) -> tuple[str, str]:
     return "\n".join(md), buffer.getvalue()
 
 
+def belief_figure(cfg: ExperimentConfig, problem, world_model, path: Path, title: str) -> Path:
+    """Test run 0 of ``cfg``'s planner with ``world_model`` on ``problem`` again, its particles
+    recorded, drawn as a belief-evolution figure at ``path``."""
+    figure_config = EvaluationConfig(planner=cfg.planner, lam=cfg.lam, planner_options=cfg.planner_options,
+                                     filter_options=cfg.filter_options)
+    planner = make_planner(cfg.planner, problem.task, world_model, seed=cfg.seed, lam=cfg.lam, workers=cfg.workers,
+                           options=planner_config_options(problem, figure_config))
+    belief = problem.initial_belief(cfg.num_particles, generator=torch.Generator(cfg.device).manual_seed(cfg.seed + 2),
+                                    device=cfg.device)
+    episode = run_episode(problem, planner, world_model, belief, planning_time_s=cfg.planning_time_s,
+                          filter_config=filter_config(problem, figure_config), seed=cfg.seed, record_particles=True)
+    return plot_belief_evolution(problem, episode, path, title=title)
+
+
 def _eval_name(split: str, kind: str) -> str:
     """``eval_KIND.json`` for a problem's only, unnamed split, else ``eval_SPLIT_KIND.json``."""
     return f"eval_{kind}.json" if split == "default" else f"eval_{split}_{kind}.json"
@@ -184,16 +198,8 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path) -> dict:
                              f"{cfg.variant_episodes} test runs\n\n{md}", None))
 
     # figures: one learned-model episode with its particles, and the training losses
-    figure_config = EvaluationConfig(planner=cfg.planner, lam=cfg.lam, planner_options=cfg.planner_options,
-                                     filter_options=cfg.filter_options)
-    planner = make_planner(cfg.planner, first.task, learned, seed=cfg.seed, lam=cfg.lam, workers=cfg.workers,
-                           options=planner_config_options(first, figure_config))
-    belief = first.initial_belief(cfg.num_particles, generator=torch.Generator(cfg.device).manual_seed(cfg.seed + 2),
-                                  device=cfg.device)
-    episode = run_episode(first, planner, learned, belief, planning_time_s=cfg.planning_time_s,
-                          filter_config=filter_config(first, figure_config), seed=cfg.seed, record_particles=True)
-    plot_belief_evolution(first, episode, out / "belief_evolution.png",
-                          title=f"{cfg.problem}, learned model ({cfg.profile}), test run 0")
+    belief_figure(cfg, first, learned, out / "belief_evolution.png",
+                  title=f"{cfg.problem}, learned model ({cfg.profile}), test run 0")
     plot_learning_curves(model_dir, out / "learning_curves.png")
 
     md = f"{cfg.problem}\n\n" + "\n\n".join(text for _, text, _ in sections) + "\n"

@@ -45,6 +45,9 @@ def training_device(device: str | torch.device) -> torch.device:
     return dev
 
 
+HELDOUT_ROWS = 1024  # held-out rows of the logged held-out losses
+
+
 def model_meta(data: Dataset, cfg: TrainConfig, data_dir: str | None) -> dict:
     """``model.json``: what the model is (from the dataset header) and how it was trained."""
     h = data.header
@@ -114,14 +117,14 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
                              "use a new --out directory (or delete this one)")
     else:
         write_json(directory / "model.json", meta)
-    train, _ = data.split(cfg.holdout_fraction, cfg.seed)
+    train, held = data.split(cfg.holdout_fraction, cfg.seed)
     torch.manual_seed(cfg.seed)
     comps = {name: module.to(device) for name, module in build_components(meta, cfg).items()}
     times: dict[str, float] = {}
     common = {"directory": directory, "seed": cfg.seed, "checkpoint_every_s": cfg.checkpoint_every_s,
               "log_every": cfg.log_every}
 
-    def run(name, module, loss_fn, num_rows, ccfg, params=None, extra_meta=None):
+    def run(name, module, loss_fn, num_rows, ccfg, params=None, extra_meta=None, heldout=None):
         if component_done(directory, name):
             info = load_component(directory, name, module)
             times[name] = float(info.get("training", {}).get("train_time_s", 0.0))
@@ -131,40 +134,50 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
             module.eval()
             return
         meta = {"module": module.config(), **(extra_meta or {})}
-        summary = fit(name, module, loss_fn, num_rows, ccfg, meta=meta, params=params, **common)
+        summary = fit(name, module, loss_fn, num_rows, ccfg, meta=meta, params=params, heldout=heldout, **common)
         times[name] = summary["train_time_s"]
         if extra_meta and "targets_time_s" in extra_meta:
             times[name + "_targets"] = extra_meta["targets_time_s"]
 
     s, a, s2 = (x.to(device) for x in (train.states, train.actions, train.next_states))
     N = len(train)
+    # held-out rows for the logged held-out losses (none when the split holds no episode)
+    H = min(len(held), HELDOUT_ROWS)
+    hs, ha, hs2 = (x[:H].to(device) for x in (held.states, held.actions, held.next_states))
+    with_heldout = (lambda loss: loss) if H else (lambda loss: None)  # noqa: E731
 
     # --- transitions: x = delta = s' - s on the non-static dims (angles wrapped), c = s ------
-    delta = StateLayout(model_state_kinds(meta)).delta(s, s2)
+    layout = StateLayout(model_state_kinds(meta))
+    delta, hdelta = layout.delta(s, s2), layout.delta(hs, hs2)
     td = comps["transition_diffusion"]
     if not component_done(directory, "transition_diffusion"):
         td.fit_normalizers(s, delta)
-    run("transition_diffusion", td, lambda i, g: td.loss(s[i], a[i], delta[i], g), N, cfg.transition_diffusion)
+    run("transition_diffusion", td, lambda i, g: td.loss(s[i], a[i], delta[i], g), N, cfg.transition_diffusion,
+        heldout=with_heldout(lambda g: td.loss(hs, ha, hdelta, g)))
     _distill(directory, "transition_distilled", td, comps["transition_distilled"], s, a, cfg, run)
 
     # --- observations: x = o (flattened) or z = E(s', a, o), condition c = s' -------------
     if is_image(meta):
         ae = comps["autoencoder"]
-        o_img = train.observations.to(device)
+        o_img, ho_img = train.observations.to(device), held.observations[:H].to(device)
         if not component_done(directory, "autoencoder"):
             ae.state_norm.fit(s2)
-        run("autoencoder", ae, lambda i, g: ae.loss(s2[i], a[i], o_img[i]), N, cfg.autoencoder)
+        run("autoencoder", ae, lambda i, g: ae.loss(s2[i], a[i], o_img[i]), N, cfg.autoencoder,
+            heldout=with_heldout(lambda g: ae.loss(hs2, ha, ho_img)))
         ae.requires_grad_(False).eval()
         with torch.no_grad():
             x_obs = torch.cat([ae.encode(s2[i:i + 4096], a[i:i + 4096], o_img[i:i + 4096]) for i in range(0, N, 4096)])
-        lik_obs = o_img
+            hx_obs = ae.encode(hs2, ha, ho_img) if H else ho_img
+        lik_obs, hlik_obs = o_img, ho_img
     else:
         x_obs = train.observations.reshape(N, -1).to(device, torch.float32)
-        lik_obs = x_obs
+        hx_obs = held.observations[:H].reshape(H, -1).to(device, torch.float32)
+        lik_obs, hlik_obs = x_obs, hx_obs
     od = comps["observation_diffusion"]
     if not component_done(directory, "observation_diffusion"):
         od.fit_normalizers(s2, x_obs)
-    run("observation_diffusion", od, lambda i, g: od.loss(s2[i], a[i], x_obs[i], g), N, cfg.observation_diffusion)
+    run("observation_diffusion", od, lambda i, g: od.loss(s2[i], a[i], x_obs[i], g), N, cfg.observation_diffusion,
+        heldout=with_heldout(lambda g: od.loss(hs2, ha, hx_obs, g)))
     _distill(directory, "observation_distilled", od, comps["observation_distilled"], s2, a, cfg, run)
 
     # --- likelihood l(s', a, o): InfoNCE over B x B pairs ----------------------------------
@@ -184,7 +197,10 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
         i = grouped_batch(i, nbrs, cfg.likelihood_group, g) if nbrs is not None else i
         return info_nce(lik.pair_logits(s2[i], a[i], lik_obs[i]), cfg.likelihood_directions)
 
-    run("likelihood", lik, lik_loss, N, cfg.likelihood, params=params)
+    B = min(cfg.likelihood.batch_size, H)  # held-out InfoNCE over B x B pairs of ungrouped held-out rows
+    run("likelihood", lik, lik_loss, N, cfg.likelihood, params=params,
+        heldout=with_heldout(lambda g: info_nce(lik.pair_logits(hs2[:B], ha[:B], hlik_obs[:B]),
+                                                cfg.likelihood_directions)))
 
     summary = {"profile": cfg.profile, "components_s": times, "total_train_time_s": round(sum(times.values()), 3),
                "num_train_rows": N, "device": str(device), "torch_threads": torch.get_num_threads()}

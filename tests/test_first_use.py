@@ -272,7 +272,10 @@ def test_ctrl_c_during_training_says_what_was_saved_and_how_to_resume(workspace,
 
     def start(command: list[str], log: Path) -> subprocess.Popen:
         # stderr (the progress bars) goes to a file: a pipe nobody reads fills and stalls the child
-        return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=log.open("w"), text=True, env=ENV)
+        # SIGINT back to its default in the child: a shell that starts jobs in the background ignores it
+        # there, and Python then installs no KeyboardInterrupt handler
+        return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=log.open("w"), text=True, env=ENV,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     def interrupt(proc: subprocess.Popen, ready, log: Path) -> tuple[int, str, str]:
         watchdog = threading.Timer(120, proc.kill)

@@ -24,7 +24,6 @@ from pathlib import Path
 import torch
 
 from voila.agent import run_episode
-from voila.belief import FilterConfig
 from voila.experiments.evaluate import EvaluationConfig, evaluate, filter_config, planner_config_options
 from voila.experiments.plots import plot_belief_evolution, plot_learning_curves
 from voila.learning.io import write_text

@@ -166,7 +166,7 @@ class LineTask(Task):
 def test_tree_visits_are_conserved(sims, iterations, depth, k_o, alpha_o, k_a, alpha_a, leaf_estimate, partial_value,
                                    bound, seed):
     config = voila.VOPPConfig(
-        num_parallel_sims=sims, max_depth=depth, depth_beta=depth, max_simulations=sims * iterations, k_o=k_o,
+        num_parallel_sims=sims, max_depth=depth, depth_beta=depth, simulations=sims * iterations, k_o=k_o,
         alpha_o=alpha_o, k_a=k_a, alpha_a=alpha_a, leaf_estimate=leaf_estimate, partial_value=partial_value,
         seed=seed, dtype=torch.float64,
     )

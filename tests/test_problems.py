@@ -156,7 +156,7 @@ def test_a_learned_model_trained_briefly_loads_and_plans_one_step(spec, tmp_path
     evaluation = voila.make(spec.name)
     belief = evaluation.initial_belief(64, generator=torch.Generator().manual_seed(0))
     planner = voila.VOPP(evaluation.task, learned, voila.VOPPConfig(num_parallel_sims=64, max_depth=3,
-                                                                    max_simulations=128))
+                                                                    simulations=128))
     action, info = planner.plan(belief, 30.0)
     assert 0 <= action < learned.num_actions and info["simulations"] >= 128
 

@@ -76,7 +76,7 @@ def tiger_belief(p_left: float) -> ParticleBelief:
 )
 def test_tiger_root_action_is_optimal(p_left, optimal):
     config = voila.VOPPConfig(
-        num_parallel_sims=4096, max_depth=12, depth_beta=4, eta=2.0, alpha_o=0.5, max_simulations=4096 * 60, seed=1
+        num_parallel_sims=4096, max_depth=12, depth_beta=4, eta=2.0, alpha_o=0.5, simulations=4096 * 60, seed=1
     )
     planner = voila.VOPP(TigerTask(), TigerWorld(), config)
     action, info = planner.plan(tiger_belief(p_left), time_budget_s=60.0)
@@ -158,7 +158,7 @@ def test_backup_matches_brute_force_value(start, leaf):
     task = ChainTask()
     exact = chain_value({int(start): 1.0}, depth, task, leaf)
     config = voila.VOPPConfig(
-        num_parallel_sims=8192, max_depth=depth, depth_beta=depth, eta=2.0, alpha_o=0.25, max_simulations=8192 * 60,
+        num_parallel_sims=8192, max_depth=depth, depth_beta=depth, eta=2.0, alpha_o=0.25, simulations=8192 * 60,
         seed=2, leaf_estimate=leaf,
     )
     planner = voila.VOPP(task, ChainWorld(), config)
@@ -212,7 +212,7 @@ class EndlessChainTask(Task):
 
 def small_batch_plan(task, seed, sims=32, iterations=150, depth=3):
     """A plan of ``iterations`` small batches (most nodes partly expanded at their first backups)."""
-    config = voila.VOPPConfig(num_parallel_sims=sims, max_depth=depth, depth_beta=depth, max_simulations=sims * iterations,
+    config = voila.VOPPConfig(num_parallel_sims=sims, max_depth=depth, depth_beta=depth, simulations=sims * iterations,
                               seed=seed, leaf_estimate="mean", dtype=torch.float64)
     planner = voila.VOPP(task, ChainWorld(), config)
     action, info = planner.plan(ParticleBelief(torch.ones(8, 1, dtype=torch.float64)), 60.0)
@@ -318,7 +318,7 @@ def test_minimum_leaf_estimate_makes_looking_pay(seed):
     # is no worse than its value after looking (7.075): the mean leaf estimate sees no use in
     # looking. The minimum values the belief after a move at its worse side (5.702).
     def root_q(leaf):
-        config = voila.VOPPConfig(num_parallel_sims=2048, max_depth=1, depth_beta=1, max_simulations=2048 * 40,
+        config = voila.VOPPConfig(num_parallel_sims=2048, max_depth=1, depth_beta=1, simulations=2048 * 40,
                                   seed=seed, leaf_estimate=leaf)
         planner = voila.VOPP(LookTask(), LookWorld(), config)
         sides = torch.tensor([-1.0, 1.0]).repeat(32)
@@ -352,7 +352,7 @@ def test_bad_inputs_raise_clear_errors():
 
 def test_floor_positioning_plan_reports_search_numbers():
     problem = voila.make("floor-positioning")
-    config = voila.VOPPConfig(num_parallel_sims=512, max_depth=8, max_simulations=512 * 4)
+    config = voila.VOPPConfig(num_parallel_sims=512, max_depth=8, simulations=512 * 4)
     planner = voila.VOPP(problem.task, problem.true_model, config)
     action, info = planner.plan(problem.initial_belief(200, generator=torch.Generator().manual_seed(0)), 30.0)
     assert 0 <= action < 9 and isinstance(action, int)
@@ -373,7 +373,7 @@ def floor_positioning_tree(config: voila.VOPPConfig, seed: int):
 
 
 def test_progressive_widening_bounds_and_tree_links():
-    config = voila.VOPPConfig(num_parallel_sims=1024, max_depth=6, k_o=1.0, alpha_o=0.5, max_simulations=1024 * 5)
+    config = voila.VOPPConfig(num_parallel_sims=1024, max_depth=6, k_o=1.0, alpha_o=0.5, simulations=1024 * 5)
     tree = floor_positioning_tree(config, seed=3)
     rows = slice(1, tree.num_nodes)  # every node but the sink
     visits = tree["action_visits"][rows].flatten()
@@ -396,7 +396,7 @@ def test_progressive_widening_bounds_and_tree_links():
 
 # --- action progressive widening ------------------------------------------------------------------
 def test_action_widening_bounds_the_expanded_actions():
-    config = voila.VOPPConfig(num_parallel_sims=1024, max_depth=6, k_a=1.0, alpha_a=0.5, max_simulations=1024 * 5)
+    config = voila.VOPPConfig(num_parallel_sims=1024, max_depth=6, k_a=1.0, alpha_a=0.5, simulations=1024 * 5)
     tree = floor_positioning_tree(config, seed=5)
     rows = slice(1, tree.num_nodes)
     expanded = tree["action_visits"][rows] > 0
@@ -477,16 +477,32 @@ def test_the_batch_shrinks_to_what_the_time_left_affords():
     planner = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048))
     planner._level_s_per_sim = 1e-5  # 10 us per simulation and level
     far = time.perf_counter() + 1000.0
-    assert planner._batch(far, 0) == 2048
+    assert planner._batch(far, 0, 0) == 2048
     near = time.perf_counter() + 0.02  # 20 ms: 3 levels of 512 (15 ms) fit, of 1024 (31 ms) not
-    assert planner._batch(near, 3) == 512 and MIN_LEVELS == 3
-    assert planner._batch(time.perf_counter() - 1.0, 3) == 64  # past the deadline: the smallest batch
+    assert planner._batch(near, 3, 0) == 512 and MIN_LEVELS == 3
+    assert planner._batch(time.perf_counter() - 1.0, 3, 0) == 64  # past the deadline: the smallest batch
     targeted = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, target_iterations=10,
                                                                      max_depth=4, depth_beta=4.0))
     targeted._level_s_per_sim = 1e-5
     # 1 s left, 10 iterations of depth 4 at 10 us: 2,500 affordable -> capped at 2048; 0.1 s: 250 -> 128
-    assert targeted._batch(time.perf_counter() + 1.0, 0) == 2048
-    assert targeted._batch(time.perf_counter() + 0.1, 0) == 128
-    fixed = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, max_simulations=4096))
+    assert targeted._batch(time.perf_counter() + 1.0, 0, 0) == 2048
+    assert targeted._batch(time.perf_counter() + 0.1, 0, 0) == 128
+    fixed = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, simulations=4096))
     fixed._level_s_per_sim = 1e-5
-    assert fixed._batch(near, 3) == 2048
+    assert fixed._batch(near, 1, 2048) == 2048 and fixed._batch(near, 1, 3000) == 1096  # the rest of the budget
+
+
+def test_a_fixed_simulation_budget_runs_exactly_that_many_whatever_the_time():
+    """With VOPPConfig.simulations the plan runs exactly that many simulations (the last
+    iteration what is left) and ignores the time budget: a 1 ms and a 10 s budget give the same
+    tree, so an episode depends on its seed alone."""
+    problem = voila.make("floor-positioning")
+    belief = problem.initial_belief(1000, generator=torch.Generator().manual_seed(0))
+    for simulations in (100, 2048 + 300):
+        plans = [voila.VOPP(problem.task, problem.true_model, voila.VOPPConfig(simulations=simulations, seed=1))
+                 .plan(belief, budget) for budget in (0.001, 10.0)]
+        (a_short, short), (a_long, long) = plans
+        assert short["simulations"] == long["simulations"] == simulations
+        assert short["iterations"] == (1 if simulations <= 2048 else 2)
+        assert a_short == a_long and short["root_visits"] == long["root_visits"]
+        assert short["tree_nodes"] == long["tree_nodes"] and long["time_s"] < 10.0

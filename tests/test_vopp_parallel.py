@@ -39,7 +39,7 @@ def test_combine_roots_is_the_visit_weighted_mean_of_expanded_actions():
 
 def test_workers_agree_with_the_single_process_trees_they_combine():
     problem = make("floor-positioning")
-    config = voila.VOPPConfig(num_parallel_sims=512, max_depth=6, max_simulations=512 * 3, seed=3, num_workers=2)
+    config = voila.VOPPConfig(num_parallel_sims=512, max_depth=6, simulations=512 * 3, seed=3, num_workers=2)
     belief = problem.initial_belief(500, generator=torch.Generator().manual_seed(0))
     action, info = voila.VOPP(problem.task, problem.true_model, config).plan(belief, 60.0)
     assert info["workers"] == 2 and info["simulations"] == 2 * 512 * 3
@@ -69,7 +69,7 @@ def test_workers_agree_with_the_single_process_trees_they_combine():
 @pytest.mark.parametrize(("p_left", "optimal"), [(0.5, LISTEN), (0.995, OPEN_RIGHT)])
 def test_tiger_root_action_is_optimal_with_two_workers(p_left, optimal):
     config = voila.VOPPConfig(
-        num_parallel_sims=4096, max_depth=12, depth_beta=4, alpha_o=0.5, max_simulations=4096 * 30, seed=1, num_workers=2
+        num_parallel_sims=4096, max_depth=12, depth_beta=4, alpha_o=0.5, simulations=4096 * 30, seed=1, num_workers=2
     )
     action, info = voila.VOPP(TigerTask(), TigerWorld(), config).plan(tiger_belief(p_left), 60.0)
     assert action == optimal, info["root_q"]
@@ -105,7 +105,7 @@ def test_a_dead_worker_is_reported_and_the_next_planner_gets_a_fresh_pool():
     assert fresh._workers is not planner._workers and fresh._workers.alive
 
 
-FIXED = dict(num_parallel_sims=256, max_depth=4, max_simulations=512, num_workers=2, seed=5)
+FIXED = dict(num_parallel_sims=256, max_depth=4, simulations=512, num_workers=2, seed=5)
 
 
 def test_worker_streams_stay_with_their_planner_and_collected_planners_are_freed():

@@ -46,7 +46,7 @@ def depth_one_branches(planner: voila.VOPP) -> torch.Tensor:
 def plan_branches(task: Task, world: WorldModel, belief: ParticleBelief, config: voila.VOPPConfig):
     """Plan once; per depth-1 branch: arrivals [C], observation [C, *obs_shape], mean leaf value [C]."""
     planner = voila.VOPP(task, world, config)
-    planner.plan(belief, time_budget_s=60.0)  # max_simulations stops it; the budget is a ceiling
+    planner.plan(belief, time_budget_s=60.0)  # the fixed budget stops it; the time budget is ignored
     branches = depth_one_branches(planner)
     tree = planner.tree
     return (
@@ -58,7 +58,7 @@ def plan_branches(task: Task, world: WorldModel, belief: ParticleBelief, config:
 
 def depth_one_config(seed: int, batch: int, sims: int, **kw) -> voila.VOPPConfig:
     return voila.VOPPConfig(
-        max_depth=1, depth_beta=1, num_parallel_sims=batch, max_simulations=sims, seed=seed, leaf_estimate="mean", **kw
+        max_depth=1, depth_beta=1, num_parallel_sims=batch, simulations=sims, seed=seed, leaf_estimate="mean", **kw
     )
 
 

@@ -19,7 +19,7 @@ single-process :class:`concurrent.futures.ProcessPoolExecutor` (spawn start meth
 once OpenMP threads have started). One executor per worker, rather than one pool of
 ``num_workers``, keeps worker i's planner in one process from one ``plan`` call to the next: its
 buffers are reused and its random stream goes on, as in a single process, so a run with a fixed
-``max_simulations`` depends on its seed alone (a shared pool hands a call to whichever process is
+``simulations`` depends on its seed alone (a shared pool hands a call to whichever process is
 idle). Each process receives the task and the world model once, through the executor's
 initializer, and keeps one planner per parent planner (:mod:`voila.planning.worker`); a planner
 that is garbage-collected has its workers' copies freed at the pool's next ``plan``.

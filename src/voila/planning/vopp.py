@@ -51,12 +51,14 @@ old and new). After the descent the visited nodes are backed up bottom-up, level
 depth of an iteration t = 1, 2, ... is min(int(depth_beta * t^depth_alpha + 1), max_depth).
 Only visited nodes are backed up (their Q can have changed); a node off this iteration's paths
 keeps its preferences until a simulation passes it again. Planning stops at the time budget
-(a descent stops early when the remaining time only covers the backup) or at
-``max_simulations``.
+(a descent stops early when the remaining time only covers the backup), unless a fixed budget
+``simulations`` is set: then every plan runs exactly that many simulations (iterations of
+``num_parallel_sims``, the last one what is left) whatever the time, and its result depends on
+the seed alone (the same on any machine, under any load, in any process).
 
 Root parallelisation (``num_workers > 1``, CPU only): that many worker processes, one thread
 each, grow one tree each from the belief with seeds of their own for the same budget (and
-``max_simulations`` each); the root's Q are combined by visits, the planner acts argmax_a of the
+a fixed ``simulations`` each); the root's Q are combined by visits, the planner acts argmax_a of the
 combined Q, and ``info`` sums the counts (see :mod:`voila.planning.parallel`). Within one process
 many passes are too short to split over threads and sorts and scatters run on one thread, so
 independent trees in separate processes are how the search uses more than one core.
@@ -131,7 +133,7 @@ class VOPPConfig:
     leaf_value: str = "heuristic"  # "heuristic" (the task's, 0 if it has none) or "zero"
     leaf_estimate: str = "min"  # H(b) from the arrivals' leaf values: "min", "mean" or "mean_minus_sd"
     partial_value: str = "leaf"  # V(b) passed up while some action of b is untried: "leaf" (H(b)) or "soft" (the log-sum-exp)
-    max_simulations: int | None = None  # stop after this many simulations (None: time budget only)
+    simulations: int | None = None  # fixed budget: this many simulations per plan, the time budget ignored (None: the time budget)
     device: str | None = None  # torch device of the search; None: the belief's device
     num_workers: int = 1  # CPU root parallelisation: processes growing one tree each, one thread each (parallel.py)
     dtype: torch.dtype = torch.float32  # float dtype of states, preferences and values (running sums are float64)
@@ -151,7 +153,7 @@ class VOPPConfig:
             (self.leaf_value in ("heuristic", "zero"), f"leaf_value must be 'heuristic' or 'zero', got {self.leaf_value!r}"),
             (self.partial_value in ("leaf", "soft"), f"partial_value must be 'leaf' or 'soft', got {self.partial_value!r}"),
             (self.leaf_estimate in LEAF_ESTIMATES, f"leaf_estimate must be one of {LEAF_ESTIMATES}, got {self.leaf_estimate!r}"),
-            (self.max_simulations is None or self.max_simulations >= 1, "max_simulations must be >= 1 or None"),
+            (self.simulations is None or self.simulations >= 1, "simulations must be >= 1 or None"),
             (self.target_iterations is None or self.target_iterations >= 1, "target_iterations must be >= 1 or None"),
             (self.dtype.is_floating_point, f"dtype must be a float dtype, got {self.dtype}"),
             (self.num_workers >= 1, f"num_workers must be >= 1, got {self.num_workers}"),
@@ -220,8 +222,8 @@ class VOPP(Planner):
         if belief.particles.device != device:
             belief = belief.to(device)
         tree = self._prepare(device)
-        deadline = start + time_budget_s
-        sims_per_iteration = self._batch(deadline, 0)
+        deadline = start + time_budget_s if cfg.simulations is None else math.inf  # fixed budget: no deadline
+        sims_per_iteration = self._batch(deadline, 0, 0)
         iterations = simulations = 0
         sim_steps = torch.zeros((), dtype=torch.long, device=device)
         deepest = 0
@@ -241,9 +243,9 @@ class VOPP(Planner):
                 simulations += sims_per_iteration
                 sim_steps += steps
                 deepest = max(deepest, depth)
-                if cfg.max_simulations is not None and simulations >= cfg.max_simulations:
+                if cfg.simulations is not None and simulations >= cfg.simulations:
                     break
-                sims_per_iteration = self._batch(deadline, iterations)
+                sims_per_iteration = self._batch(deadline, iterations, simulations)
                 # stop where not even one level and its backup would finish within the budget
                 level_s = LEVEL_MARGIN * (self._level_s_per_sim or 0.0) * sims_per_iteration
                 if time.perf_counter() + level_s + 2 * self._backup_s_per_level >= deadline:
@@ -301,14 +303,17 @@ class VOPP(Planner):
         )
         return action, info
 
-    def _batch(self, deadline: float, iterations: int) -> int:
-        """Simulations of the next iteration, a power of two between 64 and ``num_parallel_sims``
-        (exactly ``num_parallel_sims`` with ``max_simulations``, whose plans depend on the seed
-        alone). At the measured cost per simulation and level, the largest batch of which
-        ``MIN_LEVELS`` levels fit in the time left; with ``target_iterations``, also no larger
-        than lets the remaining target iterations fit at the full depth."""
+    def _batch(self, deadline: float, iterations: int, done: int) -> int:
+        """Simulations of the next iteration (``done`` so far). With a fixed ``simulations``:
+        ``num_parallel_sims``, or the rest of the budget if smaller, so that a plan runs exactly
+        that many and depends on the seed alone. Otherwise a power of two between 64 and
+        ``num_parallel_sims``: at the measured cost per simulation and level, the largest batch
+        of which ``MIN_LEVELS`` levels fit in the time left; with ``target_iterations``, also no
+        larger than lets the remaining target iterations fit at the full depth."""
         cfg = self.config
-        if cfg.max_simulations is not None or self._level_s_per_sim is None:
+        if cfg.simulations is not None:
+            return min(cfg.num_parallel_sims, cfg.simulations - done)
+        if self._level_s_per_sim is None:
             return cfg.num_parallel_sims
         left_s = max(deadline - time.perf_counter(), 0.0)
         affordable = left_s / (MIN_LEVELS * self._level_s_per_sim + 1e-12)

@@ -123,3 +123,47 @@ def test_interrupted_write_leaves_old_file(small, tmp_path, monkeypatch):
     t, meta = read_tensors(path)
     assert torch.equal(t["a"], torch.ones(3)) and meta == {"v": 1}
     assert os.listdir(tmp_path) == ["x.safetensors"]
+
+
+def test_sharded_collection_merges_resumes_and_records_its_shards(tmp_path, capsys):
+    from voila.learning.data import SHARD_SEED_STRIDE, collect_problem, collect_sharded, shard_plan
+
+    problem = voila.make("floor-positioning")
+    assert shard_plan(10, 7, 3) == [(4, 7), (3, 7 + SHARD_SEED_STRIDE), (3, 7 + 2 * SHARD_SEED_STRIDE)]
+    with pytest.raises(ValueError, match="shards must be between 1 and the number of transitions"):
+        shard_plan(10, 0, 11)
+    # one shard is the unsharded collection, header and all
+    one = collect_sharded(problem, 500, tmp_path / "one", seed=3, shards=1, num_envs=16)
+    plain = collect_problem(problem, 500, seed=3, num_envs=16)
+    assert torch.equal(one.states, plain.states) and "shards" not in load_dataset(tmp_path / "one").header
+    # three shards: the shards' rows in order, episode ids unique, the header says how it was made
+    data = collect_sharded(problem, 500, tmp_path / "three", seed=3, shards=3, num_envs=16)
+    parts = [collect_problem(problem, n, s, num_envs=16) for n, s in shard_plan(500, 3, 3)]
+    assert torch.equal(data.next_states, torch.cat([p.next_states for p in parts]))
+    assert data.header["shards"] == 3 and data.header["num_episodes"] == sum(p.header["num_episodes"] for p in parts)
+    assert int(torch.unique(data.episodes).numel()) == data.header["num_episodes"]
+    loaded = load_dataset(tmp_path / "three")
+    assert set(loaded.header) == set(plain.header) | {"shards"}
+    # an interrupted collection keeps its finished shards and collects only the others
+    calls = []
+
+    def counting(problem, todo, num_envs, episode_length):
+        for k, n, s in todo:
+            calls.append(k)
+            yield k, collect_problem(problem, n, s, num_envs, episode_length)
+            if len(calls) == 2:
+                raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        collect_sharded(problem, 500, tmp_path / "cut", seed=3, shards=3, num_envs=16, map_shards=counting)
+    assert sorted(p.name for p in (tmp_path / "cut" / "shards").iterdir()) == ["shard-000-of-003", "shard-001-of-003"]
+    calls.clear()
+    resumed = collect_sharded(problem, 500, tmp_path / "cut", seed=3, shards=3, num_envs=16, map_shards=counting)
+    assert calls == [2] and "2 of the 3 shards collected already" in capsys.readouterr().out
+    assert torch.equal(resumed.observations, data.observations) and not (tmp_path / "cut" / "shards").exists()
+    # a header whose shard count is not one is refused on load
+    bad = dict(loaded.header, shards=0)
+    with pytest.raises(CorruptFileError, match="shards is 0"):
+        save_dataset(voila.learning.Dataset(*(getattr(loaded, f) for f in
+                                              ("states", "actions", "next_states", "observations", "episodes",
+                                               "steps", "terminated")), header=bad), tmp_path / "bad")

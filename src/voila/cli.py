@@ -17,6 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from voila.commands import COMMANDS
+from voila.experiments.evaluate import EpisodesFailed
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -104,7 +105,8 @@ CHECKS: dict[str, Callable] = {
     "runs": at_least(1), "repeats": at_least(1), "eval_every": at_least(1), "eval_episodes": at_least(1),
     "pomcp_depth": at_least(1), "seed": at_least(0), "episode_seed": at_least(0),
     "planning_time_s": positive, "budget": positive, "time_limit": positive, "lam": positive,
-    "updates_per_transition": positive,
+    "updates_per_transition": positive, "shards": at_least(1), "simulations": at_least(1),
+    "ray_workers": at_least(1), "ray_gpus": lambda value: None if value >= 0 else f"must be >= 0, got {value}",
     "device": device, "json": output_file, "out": output_directory,
     "override": json_object, "train_override": lambda value: json_object(value) if value else None,
 }
@@ -154,10 +156,14 @@ def main(argv: list[str] | None = None) -> int:
         return int(exit.code or 0)
     try:
         return int(args.func(args) or 0)
-    except (KeyError, ValueError, TypeError, OSError) as error:  # errors of the input; OSError: a file missing, unwritable
+    except (KeyError, ValueError, TypeError, OSError, ImportError) as error:
+        # errors of the input; OSError: a file missing or unwritable, an address unreachable; ImportError: an extra missing
         message = error.args[0] if isinstance(error, KeyError) and error.args else str(error)
         print(f"voila {args.command}: error: {message}", file=sys.stderr)
         return 2
+    except EpisodesFailed as error:  # their tracebacks were printed as they failed
+        print(f"voila {args.command}: error: {error}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:  # a subcommand that resumes says what it saved: set_defaults(kept=args -> str | None)
         saved = args.kept(args) if hasattr(args, "kept") else None
         then = f"{saved}; resume with" if saved else "nothing was saved; rerun with"

@@ -2,6 +2,7 @@
 
 import json
 
+from voila.commands.ray_options import add_ray_option
 from voila.problems import make, spec
 
 
@@ -15,15 +16,32 @@ def register(subparsers) -> None:
     parser.add_argument("--envs", type=int, default=None, help="episodes run in parallel (default: the problem's)")
     parser.add_argument("--episode-length", type=int, default=None,
                         help="steps per episode (default: the problem's, else the task's max)")
-    parser.set_defaults(func=run)
+    parser.add_argument("--shards", type=int, default=None,
+                        help="independent shards, merged (default: 1; with --ray, the cluster's CPUs); the dataset "
+                             "depends on the seed and the shard count only, and the header records the count")
+    add_ray_option(parser, "the shards as tasks", workers=False)
+    parser.set_defaults(func=run, kept=kept)
+
+
+def kept(args) -> str | None:
+    """What an interrupted collection has saved (finished shards)."""
+    return f"the finished shards are in {args.out}/shards" if (args.shards or 1) > 1 or args.ray else None
 
 
 def run(args) -> None:
-    from voila.learning.data import collect_problem, save_dataset
+    from voila.learning.data import DATASET_FILE, collect_sharded
 
     problem = make(args.problem, split=args.split or spec(args.problem).data_split)
-    data = collect_problem(problem, args.transitions, seed=args.seed, num_envs=args.envs,
-                           episode_length=args.episode_length)
-    path = save_dataset(data, args.out)
+    if args.ray is None:
+        data = collect_sharded(problem, args.transitions, args.out, seed=args.seed, shards=args.shards or 1,
+                               num_envs=args.envs, episode_length=args.episode_length)
+    else:
+        from voila.cluster import collect_shards_on_ray, connect
+
+        with connect(args.ray) as ray:
+            shards = args.shards or max(1, int(ray.cluster_resources().get("CPU", 1)))
+            data = collect_sharded(problem, args.transitions, args.out, seed=args.seed, shards=shards,
+                                   num_envs=args.envs, episode_length=args.episode_length,
+                                   map_shards=collect_shards_on_ray)
     print(json.dumps(data.header, indent=2))
-    print(f"dataset written to {path}")
+    print(f"dataset written to {args.out}/{DATASET_FILE}")

@@ -17,7 +17,8 @@ from pathlib import Path
 
 from voila.commands.evaluate import apply_threads
 from voila.commands.experiment import add_experiment_options, config_from
-from voila.experiments.pipeline import ExperimentConfig, belief_figure, column, evaluation, run_experiment, tables
+from voila.experiments.evaluate import run_evaluations
+from voila.experiments.pipeline import ExperimentConfig, belief_figure, column, prepared, run_experiment, tables
 from voila.problems import DEFAULT_PROBLEM
 
 DEMO = ExperimentConfig(episodes=5, variant_episodes=0, planning_time_s=0.5)  # `voila demo --train`
@@ -91,9 +92,9 @@ def run_shipped(cfg: ExperimentConfig, out: Path) -> dict:
           f"{cfg.planning_time_s} s planning per step -> {out}")
     out.mkdir(parents=True, exist_ok=True)
     problem = make(cfg.problem)
-    evaluations = {kind: evaluation(cfg, problem, model, out / f"eval_{kind}.json", cfg.episodes, world_model)
-                   for kind, model, world_model in (("pretrained", str(learned.directory), learned),
-                                                    ("true", "true", None))}
+    runs = {kind: prepared(cfg, problem, model, out / f"eval_{kind}.json", cfg.episodes, world_model)
+            for kind, model, world_model in (("pretrained", str(learned.directory), learned), ("true", "true", None))}
+    evaluations = dict(zip(runs, run_evaluations(list(runs.values()), desc=f"{cfg.planner} on {cfg.problem}")))
     header = manifest.get("dataset_header") or {}
     transitions = header.get("num_transitions")
     columns = {

@@ -2,8 +2,9 @@
 
 from voila.belief import FilterConfig
 from voila.experiments.evaluate import PLANNER_NAMES, EvaluationConfig, evaluate, markdown_table
-from voila.options import config_from_args, parse_options
-from voila.planning import parse_planner_options
+from voila.commands.ray_options import add_ray_option, episode_runner
+from voila.options import config_from_args, option_names, parse_options
+from voila.planning import PLANNER_CONFIGS, parse_planner_options
 from voila.problems import make
 
 
@@ -27,6 +28,7 @@ def add_evaluation_options(parser, defaults: EvaluationConfig) -> None:
                         help="torch CPU threads (default: torch's; 1 is best on a shared 2-core machine)")
     parser.add_argument("--workers", type=int, default=defaults.workers,
                         help="planner processes, one thread each (vopp's root parallelisation; 2 on a 2-core CPU)")
+    add_simulations_option(parser)
     parser.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
                         help="a field of the planner's config (VOPPConfig, GreedyConfig), e.g. leaf_estimate=min; repeatable")
     parser.add_argument("--filter-option", action="append", default=[], metavar="KEY=VALUE",
@@ -34,6 +36,24 @@ def add_evaluation_options(parser, defaults: EvaluationConfig) -> None:
     parser.add_argument("--no-observe-start", dest="observe_start", action="store_false",
                         help="plan the first step from b_0 alone, without the reset's observation o_0")
     parser.add_argument("--split", default=None, help="the problem's split to run in (default: its first evaluation split)")
+
+
+def add_simulations_option(parser) -> None:
+    """``--simulations N``: a fixed simulation budget per plan (``VOPPConfig.simulations``)."""
+    parser.add_argument("--simulations", type=int, default=None,
+                        help="a fixed budget of N simulations per plan instead of the time budget (vopp): an "
+                             "episode's result then depends on its seed alone, on any machine and under any load")
+
+
+def planner_options_of(args) -> tuple[tuple[str, object], ...]:
+    """The planner options of parsed ``args``: ``--planner-option`` pairs, then ``--simulations``."""
+    options = parse_planner_options(args.planner, args.planner_option)
+    if args.simulations is not None:
+        config = PLANNER_CONFIGS.get(args.planner)
+        if config is None or "simulations" not in option_names(config):
+            raise ValueError(f"--simulations sets a planner's simulation budget (vopp); {args.planner!r} has none")
+        options["simulations"] = args.simulations
+    return tuple(options.items())
 
 
 def apply_threads(args) -> None:
@@ -48,7 +68,7 @@ def config_from(args) -> EvaluationConfig:
     """The :class:`EvaluationConfig` of parsed ``args`` (the options above)."""
     return config_from_args(
         EvaluationConfig, args,
-        planner_options=tuple(parse_planner_options(args.planner, args.planner_option).items()),
+        planner_options=planner_options_of(args),
         filter_options=tuple(parse_options(FilterConfig, args.filter_option, "--filter-option", ("lam",)).items()),
     )
 
@@ -60,6 +80,7 @@ def register(subparsers) -> None:
     parser.add_argument("--json", default=None,
                         help="write the summary here; episodes are logged beside it (PATH.episodes.jsonl) as they "
                              "end, and a rerun resumes from there")
+    add_ray_option(parser, "each episode as a task")
     parser.set_defaults(func=run, kept=kept)
 
 
@@ -71,7 +92,7 @@ def kept(args) -> str | None:
 def run(args) -> None:
     apply_threads(args)
     problem = make(args.problem, split=args.split)
-    results = evaluate(problem, config_from(args), json_path=args.json)
+    results = evaluate(problem, config_from(args), json_path=args.json, runner=episode_runner(args))
     where = "" if problem.split == "default" else f" ({problem.split})"
     print(markdown_table(results, title=f"{args.planner} / model {args.model} on {args.problem}{where}"))
     if args.json:

@@ -1,9 +1,10 @@
 """``voila experiment``: collect -> train -> evaluate on a problem, beside the perfect model."""
 
 from voila.belief import FilterConfig
-from voila.commands.evaluate import apply_threads
+from voila.commands.evaluate import add_simulations_option, apply_threads, planner_options_of
+from voila.commands.ray_options import add_ray_option, episode_runner
 from voila.options import config_from_args, parse_options
-from voila.planning import PLANNERS, parse_planner_options
+from voila.planning import PLANNERS
 from voila.experiments.pipeline import ExperimentConfig, run_experiment
 
 
@@ -26,6 +27,7 @@ def add_experiment_options(parser, defaults: ExperimentConfig) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--workers", type=int, default=defaults.workers,
                         help="planner processes, one thread each (vopp's root parallelisation)")
+    add_simulations_option(parser)
     parser.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
                         help="a field of the planner's config (VOPPConfig, GreedyConfig); repeatable")
     parser.add_argument("--filter-option", action="append", default=[], metavar="KEY=VALUE",
@@ -38,7 +40,7 @@ def config_from(args, problem: str) -> ExperimentConfig:
     """The :class:`ExperimentConfig` of parsed ``args`` (the options above) for ``problem``."""
     return config_from_args(
         ExperimentConfig, args, problem=problem,
-        planner_options=tuple(parse_planner_options(args.planner, args.planner_option).items()),
+        planner_options=planner_options_of(args),
         filter_options=tuple(parse_options(FilterConfig, args.filter_option, "--filter-option", ("lam",)).items()),
     )
 
@@ -48,6 +50,7 @@ def register(subparsers) -> None:
     parser.add_argument("problem", help="problem name (see `voila envs`)")
     parser.add_argument("--out", required=True, help="experiment directory (resumed if it exists)")
     add_experiment_options(parser, ExperimentConfig())
+    add_ray_option(parser, "the test episodes as tasks (collection and training stay here)")
     parser.set_defaults(func=run, kept=kept)
 
 
@@ -58,6 +61,6 @@ def kept(args) -> str:
 
 def run(args) -> None:
     apply_threads(args)
-    results = run_experiment(config_from(args, args.problem), args.out)
+    results = run_experiment(config_from(args, args.problem), args.out, runner=episode_runner(args))
     print(results["markdown"])
     print(f"results in {args.out}/results.json, results.csv, results.md; figures belief_evolution.png, learning_curves.png")

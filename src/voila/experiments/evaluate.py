@@ -9,6 +9,14 @@ fingerprint, the planner's options); a log of another header is an error naming 
 difference, never overwritten. A last line torn by a crash mid-write is dropped (one line says
 so); any other damage is an error naming the file. The summary JSON is written only once every
 episode is done.
+
+An evaluation is prepared (:class:`Evaluation`: checks, header, log, the seeds still to run),
+its episodes run by a runner, and then summarised. A runner takes picklable
+:class:`EpisodeSource` s and ``(source, seed)`` jobs and reports each finished episode back, in any
+order: :class:`LocalEpisodes` runs them here one after another, ``voila.cluster.RayEpisodes`` as
+Ray tasks. :func:`run_evaluations` hands the episodes of several evaluations to one runner at
+once (``voila experiment``, ``voila sweep``); the log, the summary and the tables are the same
+code whichever runner ran them.
 """
 
 from __future__ import annotations
@@ -227,6 +235,173 @@ class EpisodeLog:
             f.write(json.dumps({"episode": episode}) + "\n")
 
 
+class EpisodesFailed(RuntimeError):
+    """Episodes that raised (on Ray: the others finished and are logged); ``failures`` maps each
+    failed episode's seed to its traceback."""
+
+    def __init__(self, failures: dict[int, str]):
+        self.failures = failures
+        seeds = ", ".join(str(seed) for seed in sorted(failures))
+        super().__init__(f"{len(failures)} episode(s) failed (seeds {seeds}; their tracebacks above); the others "
+                         "are logged, and a rerun runs only the missing seeds")
+
+
+@dataclass
+class EpisodeSource:
+    """What running one episode of an evaluation needs, picklable (a Ray worker gets it once):
+    the problem (its split and task options), the configuration and the agent's world model
+    (``None`` for an observation-based agent, loaded from ``config.model`` where it runs)."""
+
+    problem: Problem
+    config: EvaluationConfig
+    world_model: WorldModel | None
+
+
+class EpisodeRunner:
+    """``seed -> {"seed": seed, **totals}``: one test episode of an :class:`EpisodeSource` (a fresh
+    planner seeded by the episode's seed, b_0 drawn with seed + 2, then :func:`run_episode`)."""
+
+    def __init__(self, source: EpisodeSource):
+        self.source = source
+        problem, config = source.problem, source.config
+        self._run_agent = episode_runner(problem, config.planner, config.model)  # None for a belief planner
+        self._options = planner_config_options(problem, config)
+        self._filter = filter_config(problem, config)
+
+    def __call__(self, seed: int) -> dict:
+        problem, config, world_model = self.source.problem, self.source.config, self.source.world_model
+        if self._run_agent is not None:
+            return {"seed": seed, **self._run_agent(seed).totals()}
+        planner = make_planner(config.planner, problem.task, world_model, seed=seed, lam=config.lam,
+                               workers=config.workers, options=self._options)
+        generator = torch.Generator(config.device).manual_seed(seed + 2)
+        belief = problem.initial_belief(config.num_particles, generator=generator, device=config.device)
+        result = run_episode(problem, planner, world_model, belief, planning_time_s=config.planning_time_s,
+                             filter_config=self._filter, seed=seed, observe_start=config.observe_start)
+        return {"seed": seed, **result.totals()}
+
+
+class Evaluation:
+    """One evaluation run, prepared: its configuration checked, the log's header built, the log
+    opened (see the module doc) and the seeds it still needs (``pending``). :func:`run_evaluations`
+    runs those; :meth:`results` then summarises and writes the JSON."""
+
+    def __init__(self, problem: Problem, config: EvaluationConfig, json_path: str | Path | None = None,
+                 world_model: WorldModel | None = None):
+        if config.planner not in PLANNER_NAMES:
+            raise KeyError(f"unknown planner {config.planner!r}; known planners: {', '.join(PLANNER_NAMES)}")
+        if config.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {config.episodes}")
+        if json_path is not None and Path(json_path).is_dir():
+            raise IsADirectoryError(f"{json_path} is a directory; give the summary a file path")
+        agent = config.planner in AGENTS
+        if agent and config.model_dtype != "float32":
+            raise ValueError(f"the model dtype applies to learned world models, not to the {config.planner!r} agent")
+        if agent and config.workers != 1:
+            raise ValueError(f"workers apply to planners, not to the {config.planner!r} agent")
+        if agent:
+            episode_runner(problem, config.planner, config.model)  # a missing agent, or one of another problem, fails here
+        else:
+            world_model = world_model or resolve_world_model(problem, config.model, config.device, config.model_dtype)
+        self.problem, self.config, self.json_path = problem, config, json_path
+        self.source = EpisodeSource(problem, config, None if agent else world_model)
+        header = {"problem": problem.name, "split": problem.split,
+                  **{k: v for k, v in asdict(config).items() if k not in RUN_KEYS},
+                  "model_fingerprint": model_fingerprint(config.model)}
+        if not agent:
+            probe = make_planner(config.planner, problem.task, world_model, seed=config.seed, lam=config.lam,
+                                 workers=config.workers, options=planner_config_options(problem, config))
+            header["planner_options"] = planner_options(probe)
+        self.header = json.loads(json.dumps(header))  # as the log holds it (tuples become lists)
+        self.log = EpisodeLog(str(json_path) + ".episodes.jsonl", self.header) if json_path is not None else None
+        self.seeds = range(config.seed, config.seed + config.episodes)
+        logged = self.log.episodes if self.log is not None else {}
+        self.done = {seed: logged[seed] for seed in self.seeds if seed in logged}
+        if self.done:
+            print(f"{self.log.path}: {len(self.done)} of the {config.episodes} episodes logged already; running the "
+                  f"other {config.episodes - len(self.done)}", file=sys.stderr)
+
+    @property
+    def pending(self) -> list[int]:
+        """The seeds not yet run, in order."""
+        return [seed for seed in self.seeds if seed not in self.done]
+
+    def record(self, episode: dict) -> None:
+        """Keep (and log) a finished episode ``{"seed": ..., **totals}``."""
+        self.done[episode["seed"]] = episode
+        if self.log is not None:
+            self.log.append(episode)
+
+    def results(self) -> dict:
+        """``{**summary, "config": ..., "per_episode": [...]}`` of every seed (all must be done),
+        also written to the JSON path."""
+        missing = self.pending
+        if missing:
+            raise RuntimeError(f"episodes {missing} of {self.json_path or 'this evaluation'} have not run")
+        per_episode = [{**self.done[seed], "index": i} for i, seed in enumerate(self.seeds)]
+        results = {**summarize(per_episode),
+                   "config": {**self.header, **{k: getattr(self.config, k) for k in RUN_KEYS}},
+                   "per_episode": per_episode}
+        if self.json_path is not None:
+            write_text(self.json_path, json.dumps(results, indent=2))
+        return results
+
+
+class LocalEpisodes:
+    """Runs episodes one after another in this process (the default). The first episode that
+    raises stops the run (its traceback is the error's)."""
+
+    def run(self, sources: dict, jobs: list[tuple], on_done: Callable[[tuple, dict], None]) -> dict:
+        """Run ``jobs`` ((source key, seed) pairs; ``sources`` maps keys to
+        :class:`EpisodeSource`), calling ``on_done(job, episode)`` as each ends; returns the
+        failures (none here: an error propagates)."""
+        runners = {}
+        for key, seed in jobs:
+            if key not in runners:
+                runners[key] = EpisodeRunner(sources[key])
+            on_done((key, seed), runners[key](seed))
+        return {}
+
+
+def run_evaluations(evaluations: list[Evaluation], runner=None, progress: bool = True, desc: str = "",
+                    on_episode: Callable[[int, int, dict], None] | None = None) -> list[dict]:
+    """Run the pending episodes of every evaluation, all submitted at once to ``runner``
+    (:class:`LocalEpisodes` by default, or a :class:`voila.cluster.RayEpisodes`), with one
+    progress bar over all of them; episodes are logged as they come back, in whatever order.
+    ``on_episode(e, i, episode)`` is called for episode ``i`` of evaluation ``e`` as it is logged.
+    Returns each evaluation's :meth:`Evaluation.results`; if some episodes raised (on Ray, where
+    the others go on), raises :class:`EpisodesFailed` once the others are done."""
+    runner = runner or LocalEpisodes()
+    total = sum(len(e.seeds) for e in evaluations)
+    initial = sum(len(e.done) for e in evaluations)
+    if not desc:
+        first = evaluations[0]
+        desc = f"{first.config.planner} on {first.problem.name}" + (f" ({len(evaluations)} runs)"
+                                                                   if len(evaluations) > 1 else "")
+    bar = tqdm(total=total, initial=initial, desc=desc, disable=not progress)
+    successes = [sum(e["success"] for e in ev.done.values()) for ev in evaluations]
+
+    def done(job: tuple, episode: dict) -> None:
+        index, seed = job
+        evaluation = evaluations[index]
+        evaluation.record(episode)
+        successes[index] += bool(episode["success"])
+        if on_episode is not None:
+            on_episode(index, seed - evaluation.config.seed, episode)
+        bar.update(1)
+        bar.set_postfix(success=f"{sum(successes)}/{bar.n}",
+                        ret=f"{episode['discounted_return']:.1f}")
+
+    try:
+        failures = runner.run({i: e.source for i, e in enumerate(evaluations)},
+                              [(i, seed) for i, e in enumerate(evaluations) for seed in e.pending], done)
+    finally:
+        bar.close()
+    if failures:
+        raise EpisodesFailed({seed: trace for (_, seed), trace in failures.items()})
+    return [evaluation.results() for evaluation in evaluations]
+
+
 def evaluate(
     problem: Problem,
     config: EvaluationConfig,
@@ -234,77 +409,12 @@ def evaluate(
     progress: bool = True,
     world_model: WorldModel | None = None,
     on_episode: Callable[[int, dict], None] | None = None,
+    runner=None,
 ) -> dict:
     """Run episodes ``config.seed .. config.seed + config.episodes - 1``, those not already in the
-    log beside ``json_path`` (see the module doc); returns ``{**summary, "config": ...,
-    "per_episode": [...]}``. ``on_episode(i, episode)`` is called after each episode run."""
-    if config.planner not in PLANNER_NAMES:
-        raise KeyError(f"unknown planner {config.planner!r}; known planners: {', '.join(PLANNER_NAMES)}")
-    if config.episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {config.episodes}")
-    if json_path is not None and Path(json_path).is_dir():
-        raise IsADirectoryError(f"{json_path} is a directory; give the summary a file path")
-    run_agent = episode_runner(problem, config.planner, config.model)  # None for a belief planner
-    if run_agent is not None and config.model_dtype != "float32":
-        raise ValueError(f"the model dtype applies to learned world models, not to the {config.planner!r} agent")
-    if run_agent is not None and config.workers != 1:
-        raise ValueError(f"workers apply to planners, not to the {config.planner!r} agent")
-    if run_agent is None:
-        world_model = world_model or resolve_world_model(problem, config.model, config.device, config.model_dtype)
-    header = {"problem": problem.name, "split": problem.split,
-              **{k: v for k, v in asdict(config).items() if k not in RUN_KEYS},
-              "model_fingerprint": model_fingerprint(config.model)}
-    options = planner_config_options(problem, config)
-    filter_settings = filter_config(problem, config)
-    if run_agent is None:
-        probe = make_planner(
-            config.planner, problem.task, world_model, seed=config.seed, lam=config.lam, workers=config.workers,
-            options=options,
-        )
-        header["planner_options"] = planner_options(probe)
-    header = json.loads(json.dumps(header))  # as the log holds it (tuples become lists)
-    log = EpisodeLog(str(json_path) + ".episodes.jsonl", header) if json_path is not None else None
-    seeds = range(config.seed, config.seed + config.episodes)
-    done = {seed: log.episodes[seed] for seed in seeds if log is not None and seed in log.episodes}
-    if done:
-        print(f"{log.path}: {len(done)} of the {config.episodes} episodes logged already; running the other "
-              f"{config.episodes - len(done)}", file=sys.stderr)
-    bar = tqdm(total=config.episodes, initial=len(done), desc=f"{config.planner} on {problem.name}", disable=not progress)
-    for i, seed in enumerate(seeds):
-        if seed in done:
-            continue
-        if run_agent is not None:
-            result = run_agent(seed)
-        else:
-            planner = make_planner(
-                config.planner, problem.task, world_model, seed=seed, lam=config.lam, workers=config.workers,
-                options=options,
-            )
-            generator = torch.Generator(config.device).manual_seed(seed + 2)
-            belief = problem.initial_belief(config.num_particles, generator=generator, device=config.device)
-            result = run_episode(
-                problem,
-                planner,
-                world_model,
-                belief,
-                planning_time_s=config.planning_time_s,
-                filter_config=filter_settings,
-                seed=seed,
-                observe_start=config.observe_start,
-            )
-        episode = {"seed": seed, **result.totals()}
-        done[seed] = episode
-        if log is not None:
-            log.append(episode)
-        if on_episode is not None:
-            on_episode(i, episode)
-        bar.update(1)
-        bar.set_postfix(success=f"{sum(e['success'] for e in done.values())}/{len(done)}",
-                        ret=f"{episode['discounted_return']:.1f}")
-    bar.close()
-    per_episode = [{**done[seed], "index": i} for i, seed in enumerate(seeds)]
-    results = {**summarize(per_episode), "config": {**header, **{k: getattr(config, k) for k in RUN_KEYS}},
-               "per_episode": per_episode}
-    if json_path is not None:
-        write_text(json_path, json.dumps(results, indent=2))
-    return results
+    log beside ``json_path`` (see the module doc), here or on ``runner`` (see
+    :func:`run_evaluations`); returns ``{**summary, "config": ..., "per_episode": [...]}``.
+    ``on_episode(i, episode)`` is called after each episode run."""
+    evaluation = Evaluation(problem, config, json_path, world_model)
+    callback = None if on_episode is None else (lambda _, i, episode: on_episode(i, episode))
+    return run_evaluations([evaluation], runner, progress=progress, on_episode=callback)[0]

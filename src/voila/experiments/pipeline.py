@@ -24,7 +24,8 @@ from pathlib import Path
 import torch
 
 from voila.agent import run_episode
-from voila.experiments.evaluate import EvaluationConfig, evaluate, filter_config, planner_config_options
+from voila.experiments.evaluate import (
+    Evaluation, EvaluationConfig, filter_config, planner_config_options, run_evaluations)
 from voila.experiments.plots import plot_belief_evolution, plot_learning_curves
 from voila.learning.io import write_text
 from voila.planning import make_planner
@@ -73,15 +74,15 @@ def _dataset(cfg: ExperimentConfig, directory: Path):
     return data
 
 
-def evaluation(cfg: ExperimentConfig, problem, model: str, path: Path, episodes: int, world_model=None) -> dict:
-    """``episodes`` test runs of ``cfg``'s planner on ``problem`` with ``model`` ("true" or a
-    directory; ``world_model`` if already loaded), resumed from and logged beside ``path``."""
+def prepared(cfg: ExperimentConfig, problem, model: str, path: Path, episodes: int, world_model=None) -> Evaluation:
+    """The :class:`Evaluation` of ``episodes`` test runs of ``cfg``'s planner on ``problem`` with
+    ``model`` ("true" or a directory; ``world_model`` if already loaded), resumed from and logged
+    beside ``path`` (when configuration and model fingerprint match)."""
     config = EvaluationConfig(planner=cfg.planner, model=model, episodes=episodes, planning_time_s=cfg.planning_time_s,
                               seed=cfg.seed, num_particles=cfg.num_particles, lam=cfg.lam, device=cfg.device,
                               workers=cfg.workers, planner_options=cfg.planner_options,
                               filter_options=cfg.filter_options)
-    # evaluate() resumes from the episode log when config and model fingerprint match
-    return evaluate(problem, config, json_path=path, world_model=world_model)
+    return Evaluation(problem, config, path, world_model)
 
 
 def column(summary: dict, transitions, collection_time_s, training_time_s) -> dict:
@@ -139,9 +140,10 @@ def _eval_name(split: str, kind: str) -> str:
     return f"eval_{kind}.json" if split == "default" else f"eval_{split}_{kind}.json"
 
 
-def run_experiment(cfg: ExperimentConfig, out: str | Path) -> dict:
+def run_experiment(cfg: ExperimentConfig, out: str | Path, runner=None) -> dict:
     """collect -> train -> evaluate learned and true models per evaluation split (and on each
-    task variant); see the module doc."""
+    task variant; all their episodes at once, here or on ``runner``, see
+    :func:`~voila.experiments.evaluate.run_evaluations`); see the module doc."""
     from voila.learning import load_world_model, train_world_model
     from voila.learning.config import profile_config
 
@@ -158,14 +160,31 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path) -> dict:
     collection_time = data.header["collection_time_s"]
     training_time = training["total_train_time_s"]
 
-    evaluations, sections = {}, []
+    # every evaluation (each split, each task variant, learned and true model) prepared, then run
+    # together: all their episodes go to the runner at once
+    first = make(cfg.problem, split=problem_spec.eval_splits[0])
+    runs: dict[tuple[str, str], Evaluation] = {}
     for split in problem_spec.eval_splits:
         problem = make(cfg.problem, split=split)
         episodes = problem_spec.splits[split].episodes or cfg.episodes
-        evaluations[split] = {
-            "learned": evaluation(cfg, problem, str(model_dir), out / _eval_name(split, "learned"), episodes, learned),
-            "true_model": evaluation(cfg, problem, "true", out / _eval_name(split, "true"), episodes),
-        }
+        runs[split, "learned"] = prepared(cfg, problem, str(model_dir), out / _eval_name(split, "learned"), episodes,
+                                          learned)
+        runs[split, "true_model"] = prepared(cfg, problem, "true", out / _eval_name(split, "true"), episodes)
+    variant_names = list(problem_spec.task_variants) if cfg.variant_episodes > 0 else []
+    for variant_name in variant_names:
+        variant = make(cfg.problem, split=first.split, **problem_spec.task_variants[variant_name])
+        slug = variant_name.replace(" ", "_")
+        runs[f"variant {variant_name}", "learned"] = prepared(
+            cfg, variant, str(model_dir), out / f"eval_variant_{slug}_learned.json", cfg.variant_episodes, learned)
+        runs[f"variant {variant_name}", "true_model"] = prepared(
+            cfg, variant, "true", out / f"eval_variant_{slug}_true.json", cfg.variant_episodes)
+    finished = dict(zip(runs, run_evaluations(list(runs.values()), runner,
+                                              desc=f"{cfg.planner} on {cfg.problem}: {len(runs)} evaluations")))
+
+    evaluations, sections = {}, []
+    for split in problem_spec.eval_splits:
+        evaluations[split] = {kind: finished[split, kind] for kind in ("learned", "true_model")}
+        episodes = evaluations[split]["learned"]["episodes"]
         columns = {
             f"VOiLA ({cfg.profile}, learned)": column(evaluations[split]["learned"], transitions, collection_time,
                                                        training_time),
@@ -176,25 +195,17 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path) -> dict:
         heading = "" if split == "default" else f"Split {split} ({problem_spec.splits[split].description}), "
         sections.append((split, f"{heading}{episodes} test runs, {cfg.planning_time_s} s planning per step\n\n{md}",
                          csv_text))
-    first = make(cfg.problem, split=problem_spec.eval_splits[0])
     variants = {}
-    if cfg.variant_episodes > 0:
-        for variant_name, options in problem_spec.task_variants.items():
-            variant = make(cfg.problem, split=first.split, **options)
-            slug = variant_name.replace(" ", "_")
-            result = {
-                "learned": evaluation(cfg, variant, str(model_dir), out / f"eval_variant_{slug}_learned.json",
-                                       cfg.variant_episodes, learned),
-                "true_model": evaluation(cfg, variant, "true", out / f"eval_variant_{slug}_true.json",
-                                          cfg.variant_episodes),
-            }
-            variants[variant_name] = {"options": options, **result}
-            md, _ = tables({
-                "learned model (not retrained)": column(result["learned"], transitions, None, None),
-                "true model": column(result["true_model"], "-", None, None),
-            })
-            sections.append((f"variant {variant_name}", f"Task variant ({variant_name}: {options}), "
-                             f"{cfg.variant_episodes} test runs\n\n{md}", None))
+    for variant_name in variant_names:
+        options = problem_spec.task_variants[variant_name]
+        result = {kind: finished[f"variant {variant_name}", kind] for kind in ("learned", "true_model")}
+        variants[variant_name] = {"options": options, **result}
+        md, _ = tables({
+            "learned model (not retrained)": column(result["learned"], transitions, None, None),
+            "true model": column(result["true_model"], "-", None, None),
+        })
+        sections.append((f"variant {variant_name}", f"Task variant ({variant_name}: {options}), "
+                         f"{cfg.variant_episodes} test runs\n\n{md}", None))
 
     # figures: one learned-model episode with its particles, and the training losses
     belief_figure(cfg, first, learned, out / "belief_evolution.png",

@@ -20,6 +20,11 @@ The simulator runs in float64; rows are stored in float32. A dataset is a direct
 same header, for people, plus the ``sha256`` of ``dataset.safetensors``, written after it). Both
 are written atomically; loading checks the sha256, the header, shapes, dtypes and finiteness, and
 says what is wrong and the ``voila collect`` command that recreates the dataset.
+
+A collection can run in shards (:func:`collect_sharded`, ``voila collect --shards K``, on Ray with
+``--ray``): K independent collections of about N / K rows, each with a seed of its own, merged;
+the header then holds ``shards: K``, and the dataset depends on the seed and K alone, not on
+where the shards ran. One shard is the unsharded collection.
 """
 
 from __future__ import annotations
@@ -218,11 +223,90 @@ def collect_problem(problem, num_transitions: int, seed: int = 0, num_envs: int 
                    start_states=problem.sample_start_states, state_kinds=problem.state_kinds, split=problem.split)
 
 
+SHARD_SEED_STRIDE = 1_000_003  # shard k of a collection seeded s collects with seed s + k * stride
+
+
+def shard_plan(num_transitions: int, seed: int, shards: int) -> list[tuple[int, int]]:
+    """``(transitions, seed)`` of each of ``shards`` shards of a collection: near-equal sizes (the
+    first ones one row larger), shard k seeded ``seed + k * SHARD_SEED_STRIDE`` (shard 0 keeps the
+    seed: one shard is the unsharded collection)."""
+    if shards < 1 or shards > num_transitions:
+        raise ValueError(f"shards must be between 1 and the number of transitions ({num_transitions}), got {shards}")
+    base, extra = divmod(num_transitions, shards)
+    return [(base + (k < extra), seed + k * SHARD_SEED_STRIDE) for k in range(shards)]
+
+
+def merge_shards(parts: list[Dataset], seed: int, collection_time_s: float) -> Dataset:
+    """One dataset of the shards ``parts`` (in shard order) of a collection seeded ``seed``: rows
+    concatenated, episode ids made unique (shard k's after shard k - 1's); the header is the
+    shards' with the totals, ``seed``, ``collection_time_s`` and ``shards`` (their number)."""
+    offsets = torch.tensor([0, *(int(p.header["num_episodes"]) for p in parts)]).cumsum(0)
+    fields = {f: torch.cat([getattr(p, f) for p in parts]) for f in FIELDS if f != "episodes"}
+    fields["episodes"] = torch.cat([p.episodes + offsets[k] for k, p in enumerate(parts)])
+    header = {**parts[0].header, "seed": seed, "num_transitions": sum(len(p) for p in parts),
+              "num_episodes": int(offsets[-1]), "collection_time_s": round(collection_time_s, 6),
+              "shards": len(parts)}
+    return Dataset(**fields, header=header)
+
+
+def collect_sharded(problem, num_transitions: int, directory: str | Path, seed: int = 0, shards: int = 1,
+                    num_envs: int | None = None, episode_length: int | None = None, map_shards=None) -> Dataset:
+    """:func:`collect_problem` in ``shards`` independent shards (:func:`shard_plan`), each saved
+    as a dataset of its own under ``directory/shards/`` as it finishes, then merged
+    (:func:`merge_shards`) into ``directory`` and the shard files removed. A shard already saved
+    (an interrupted collection) is reused. ``map_shards(problem, plan, num_envs, episode_length)``
+    yields ``(k, Dataset)`` for the plan's ``[(k, transitions, seed), ...]`` in any order (default:
+    one after another here; :func:`voila.cluster.collect_shards_on_ray` on Ray), so a dataset of
+    a given seed and shard count is the same wherever its shards ran."""
+    start = time.perf_counter()
+    directory = Path(directory)
+    plan = shard_plan(num_transitions, seed, shards)
+    if shards == 1:
+        data = collect_problem(problem, num_transitions, seed, num_envs, episode_length)
+        save_dataset(data, directory)
+        return data
+    folder = directory / "shards"
+    paths = [folder / f"shard-{k:03d}-of-{shards:03d}" for k in range(shards)]
+    parts: dict[int, Dataset] = {}
+    for k, (size, shard_seed) in enumerate(plan):
+        try:
+            part = load_dataset(paths[k])
+        except (FileNotFoundError, CorruptFileError):
+            continue
+        h = part.header
+        if (h.get("problem"), h.get("split"), h.get("num_transitions"), h.get("seed")) == (
+                problem.name, problem.split, size, shard_seed):
+            parts[k] = part
+    todo = [(k, size, shard_seed) for k, (size, shard_seed) in enumerate(plan) if k not in parts]
+    if parts:
+        print(f"{folder}: {len(parts)} of the {shards} shards collected already; collecting the other {len(todo)}")
+    if map_shards is None:
+        map_shards = _shards_here
+    for k, part in map_shards(problem, todo, num_envs, episode_length):
+        save_dataset(part, paths[k])
+        parts[k] = part
+    data = merge_shards([parts[k] for k in range(shards)], seed, time.perf_counter() - start)
+    save_dataset(data, directory)
+    for path in paths:
+        for name in (DATASET_FILE, HEADER_FILE):
+            (path / name).unlink(missing_ok=True)
+        path.rmdir()
+    folder.rmdir()
+    return data
+
+
+def _shards_here(problem, todo, num_envs, episode_length):
+    """``(k, Dataset)`` of each shard ``(k, transitions, seed)`` of ``todo``, collected here in turn."""
+    for k, size, shard_seed in todo:
+        yield k, collect_problem(problem, size, shard_seed, num_envs, episode_length)
+
+
 def collect_command(header: dict, directory: str | Path) -> str:
     """The ``voila collect`` command that writes the dataset of ``header`` into ``directory``."""
     words = ["voila", "collect", str(header.get("problem", "PROBLEM")), "--transitions",
              str(header.get("num_transitions", "N")), "--seed", str(header.get("seed", 0))]
-    for flag, key in (("--split", "split"), ("--envs", "num_envs"), ("--episode-length", "episode_length")):
+    for flag, key in (("--split", "split"), ("--envs", "num_envs"), ("--episode-length", "episode_length"),
+                      ("--shards", "shards")):
         if header.get(key) is not None:
             words += [flag, str(header[key])]
     return shlex.join([*words, "--out", str(directory)])
@@ -298,5 +382,7 @@ def validate(data: Dataset, source: str = "dataset") -> None:
             raise CorruptFileError(f"{source}: {field} contains {bad} NaN or infinite values")
     if n and (int(data.actions.min()) < 0 or int(data.actions.max()) >= int(h["num_actions"])):
         raise CorruptFileError(f"{source}: actions outside 0..{int(h['num_actions']) - 1}")
+    if "shards" in h and not (isinstance(h["shards"], int) and 1 <= h["shards"] <= max(n, 1)):
+        raise CorruptFileError(f"{source}: the header's shards is {h['shards']!r}, not a shard count between 1 and {n}")
     if n and int(torch.unique(data.episodes).numel()) != int(h["num_episodes"]):
         raise CorruptFileError(f"{source}: {int(torch.unique(data.episodes).numel())} episodes, header says {h['num_episodes']}")

@@ -73,7 +73,7 @@ def test_bench_untrained_paper_sizes(tmp_path):
 def test_evaluate_plans_with_a_bfloat16_learned_model(trained, capsys):
     path = trained / "eval_bf16.json"
     assert main(["evaluate", "floor-positioning", "--planner", "vopp", "--model", str(trained / "m"),
-                 "--model-dtype", "bfloat16", "--episodes", "1", "--planning-time", "0.05", "--particles", "200",
+                 "--model-dtype", "bfloat16", "--episodes", "1", "--simulations", "128", "--planner-option", "max_depth=3", "--particles", "200",
                  "--json", str(path)]) == 0
     rep = json.loads(path.read_text())
     assert rep["config"]["model_dtype"] == "bfloat16" and rep["episodes"] == 1
@@ -88,7 +88,7 @@ def test_evaluate_plans_with_a_learned_model_in_worker_processes(trained):
     path = trained / "eval_w2.json"
     try:
         assert main(["evaluate", "floor-positioning", "--planner", "vopp", "--model", str(trained / "m"),
-                     "--workers", "2", "--episodes", "1", "--planning-time", "0.1", "--particles", "200",
+                     "--workers", "2", "--episodes", "1", "--simulations", "128", "--planner-option", "max_depth=3", "--particles", "200",
                      "--json", str(path)]) == 0
     finally:
         parallel.shutdown_workers()

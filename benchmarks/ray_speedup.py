@@ -20,6 +20,7 @@ import torch
 import voila
 from voila.cluster import RayEpisodes, connect
 from voila.experiments.evaluate import EvaluationConfig, evaluate
+from voila.learning.io import write_json
 from voila.problems import DEFAULT_PROBLEM
 
 DETERMINED = ("seed", "success", "discounted_return", "undiscounted_return", "steps")
@@ -61,11 +62,9 @@ def main() -> None:
         "success_rate": results[0]["success_rate"], "discounted_return_mean": results[0]["discounted_return_mean"],
         "runs": {"one_process_s": local_s, "ray_s": ray_s, "ray_without_start_s": ray_run_s},
     }
-    text = json.dumps(report, indent=2)
-    print(text)
+    print(json.dumps(report, indent=2))
     if args.json:
-        with open(args.json, "w") as f:
-            f.write(text + "\n")
+        write_json(args.json, report)
 
 
 if __name__ == "__main__":

@@ -133,3 +133,19 @@ def test_belief_input_errors(problem):
         belief.update(problem.true_model, 0, torch.zeros(4), FilterConfig(lam=0.0))
     with pytest.raises(ValueError, match=r"shape \[B, 2\]"):
         ParticleBelief(torch.zeros(10, 3)).update(problem.true_model, 0, torch.zeros(4))
+
+
+def test_parameter_dimensions_move_after_a_collapse_and_static_ones_never():
+    """A "parameter" dimension (an unknown constant) gets N(0, parameter_jitter^2) after
+    resampling even when every particle holds the same value (the range-scaled roughening is
+    then zero); "static" and "categorical" ones keep their values; the jitter's sd is as set."""
+    from voila.belief import roughen
+
+    n = 20_000
+    particles = torch.tensor([[0.0, 1.0, 2.0, 3.0]]).repeat(n, 1)  # a total collapse: no spread at all
+    kinds = ("continuous", "static", "parameter", "categorical")
+    out = roughen(particles, 0.2, kinds, torch.Generator().manual_seed(0), parameter_jitter=0.05)
+    assert torch.equal(out[:, [0, 1, 3]], particles[:, [0, 1, 3]])  # nothing to scale, or never jittered
+    sd = float(out[:, 2].std())
+    assert abs(sd - 0.05) < 4 * 0.05 / (2 * n) ** 0.5 and abs(float(out[:, 2].mean()) - 2.0) < 4 * 0.05 / n**0.5
+    assert torch.equal(roughen(particles, 0.2, kinds, torch.Generator().manual_seed(0)), particles)  # no floor: stuck

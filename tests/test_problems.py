@@ -83,7 +83,7 @@ def test_every_interface_method_has_the_documented_shape_and_dtype(spec):
     if task.heuristic_value is not None:
         h = task.heuristic_value(nxt)
         assert h.shape == (B,) and torch.isfinite(h).all()
-    static = [j for j, kind in enumerate(spec.state_kinds) if kind == "static"]
+    static = [j for j, kind in enumerate(spec.state_kinds) if kind in ("static", "parameter")]
     assert torch.equal(nxt[:, static], states[:, static])  # static dimensions never change
     angles = [j for j, kind in enumerate(spec.state_kinds) if kind == "angle"]
     assert ((nxt[:, angles] >= -math.pi) & (nxt[:, angles] < math.pi)).all()

@@ -237,7 +237,7 @@ def test_initial_belief_and_split_starts(problem):
         assert (column - centre).abs().max() <= shift + 1e-6 and abs(float(column.mean()) - centre) < 0.01
     assert not problem.task.is_terminal(s).any()  # no start overlaps an obstacle
     assert problem.spec.eval_splits == ("default", "reality-1", "reality-2") and problem.spec.data_split == "default"
-    assert problem.spec.state_kinds == ("continuous",) * 6 + ("static",) * 6
+    assert problem.spec.state_kinds == ("continuous",) * 6 + ("static",) * 2 + ("parameter",) * 4
 
 
 def test_heuristic_is_optimistic_against_a_straight_drive(problem):

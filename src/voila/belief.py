@@ -8,8 +8,12 @@
    jitter of std ``roughening * E_j * N^(-1/S)`` to dimension j, E_j the particles' range in
    that dimension. Roughening keeps duplicate particles of deterministic models apart, which
    guards against impoverishment (all particles copies of a few, possibly wrong, ones). Only
-   ``continuous`` and ``angle`` dimensions are jittered (``voila.problems.STATE_KINDS``);
-   ``static`` and ``categorical`` ones keep their values, and angles are wrapped into [-pi, pi).
+   ``continuous``, ``angle`` and ``parameter`` dimensions are jittered
+   (``voila.problems.STATE_KINDS``); ``static`` and ``categorical`` ones keep their values, and
+   angles are wrapped into [-pi, pi). A ``parameter`` dimension (an unknown constant, which the
+   transition never moves) also gets N(0, ``parameter_jitter``^2) on top, in its own units: once a
+   sharp sensor has collapsed the belief onto one value the range-scaled jitter is zero, and
+   without this the belief over the constant could never move again.
 
 Recovery: if after reweighting no particle has a finite weight (every log-likelihood is -inf or
 NaN: the observation is impossible under every particle), the filter keeps the predicted
@@ -35,6 +39,7 @@ class FilterConfig:
     lam: float = 1.0  # lambda: temperature dividing log-likelihoods (larger -> flatter weights)
     resample_threshold: float = 0.5  # resample when ESS < threshold * N
     roughening: float = 0.2  # K of the post-resampling jitter K * range * N^(-1/S); 0 disables
+    parameter_jitter: float = 0.0  # sd added to "parameter" dimensions after resampling, in their units
 
 
 class ParticleBelief:
@@ -177,22 +182,26 @@ class ParticleBelief:
         resampled = ess < config.resample_threshold * n
         if resampled:
             predicted = predicted[systematic_resample(log_weights, n, generator)]
-            if config.roughening > 0:
-                predicted = roughen(predicted, config.roughening, self.state_kinds, generator)
+            if config.roughening > 0 or config.parameter_jitter > 0:
+                predicted = roughen(predicted, config.roughening, self.state_kinds, generator,
+                                    config.parameter_jitter)
             log_weights = torch.full_like(log_weights, -math.log(n))
         info = {"ess": ess, "resampled": resampled, "recovered": recovered, "max_log_likelihood": max_log_likelihood}
         return ParticleBelief(predicted, log_weights, info, self.state_kinds)
 
 
 def roughen(particles: torch.Tensor, k: float, state_kinds: tuple[str, ...] | None = None,
-            generator: torch.Generator | None = None) -> torch.Tensor:
+            generator: torch.Generator | None = None, parameter_jitter: float = 0.0) -> torch.Tensor:
     """``particles [N, S]`` plus N(0, (k E_j N^(-1/S))^2) in every jittered dimension j (E_j the
-    particles' range there; see the module docstring): ``-> [N, S]``."""
+    particles' range there), plus N(0, parameter_jitter^2) in ``parameter`` ones (see the module
+    docstring): ``-> [N, S]``."""
     n, dims = particles.shape
     spread = particles.amax(dim=0) - particles.amin(dim=0)
     kinds = state_kinds or ("continuous",) * dims
-    jittered = torch.tensor([kind in ("continuous", "angle") for kind in kinds], device=particles.device)
+    jittered = torch.tensor([kind in ("continuous", "angle", "parameter") for kind in kinds], device=particles.device)
+    parameter = torch.tensor([kind == "parameter" for kind in kinds], device=particles.device).to(particles.dtype)
     scale = k * spread * jittered.to(particles.dtype) * n ** (-1.0 / max(int(jittered.sum()), 1))
+    scale = torch.sqrt(scale**2 + (parameter_jitter * parameter) ** 2)
     noise = torch.randn(particles.shape, generator=generator, dtype=particles.dtype, device=particles.device)
     out = particles + scale * noise
     angles = [j for j, kind in enumerate(kinds) if kind == "angle"]

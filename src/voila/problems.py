@@ -25,13 +25,16 @@ import torch
 from voila.belief import ParticleBelief
 from voila.pomdp import Task, WorldModel
 
-STATE_KINDS = ("continuous", "angle", "static", "categorical")
+STATE_KINDS = ("continuous", "angle", "static", "parameter", "categorical")
 """What a state dimension is, as learned models and the filter treat it:
 
 - ``continuous``: learned as s' = s + f_T(...); jittered by the filter's roughening;
 - ``angle``: radians, a continuous dimension wrapped into [-pi, pi) after every change;
-- ``static``: constant within an episode (wall, box, asset positions): copied by learned
-  transition models, never jittered;
+- ``static``: constant within an episode (a wall configuration, one of a few asset locations):
+  copied by learned transition models, never jittered;
+- ``parameter``: an unknown continuous constant (a box position the sensor refines): copied by
+  learned transition models like a static one, and jittered by the filter after resampling
+  (``FilterConfig.parameter_jitter``), so that its belief can still move once it has collapsed;
 - ``categorical``: integer-valued (a mode, a floor id): learned f_T's output rounded, never jittered.
 """
 OBS_DTYPES = ("float32", "uint8")  # vector readings; uint8 images laid out [C, H, W]

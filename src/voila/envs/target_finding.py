@@ -5,7 +5,8 @@ boxes at uncertain positions looks for an asset hidden behind one of the boxes, 
 front-facing lidar of 36 bins. State (12-D, the spec's order)::
 
     0 x, 1 y, 2 cos(theta), 3 sin(theta), 4 v, 5 omega,          (continuous)
-    6 asset x, 7 asset y, 8 box 1 x, 9 box 1 y, 10 box 2 x, 11 box 2 y   (static)
+    6 asset x, 7 asset y                                           (static: one of two places)
+    8 box 1 x, 9 box 1 y, 10 box 2 x, 11 box 2 y                   (parameter: constants the lidar refines)
 
 Heading: theta = atan2(sin, cos), so (cos, sin) need not be a unit vector (a filter's jitter);
 next states carry cos(theta'), sin(theta') exactly.
@@ -475,7 +476,10 @@ def _spec():
         env_id="voila/TargetFinding-v0",
         make_world=TargetFindingWorld,
         make_task=TargetFindingTask,
-        state_kinds=("continuous",) * 6 + ("static",) * 6,
+        # asset coordinates: one of two locations (static); box coordinates: unknown continuous
+        # constants the lidar refines (parameter: jittered by the filter, 3 cm, 1.5 lidar noise sd)
+        state_kinds=("continuous",) * 6 + ("static",) * 2 + ("parameter",) * 4,
+        filter_options={"parameter_jitter": 0.03},
         null_action=0,  # the lidar does not depend on the action
         action_names=ACTION_NAMES,
         world_variants={"default": {}, "reality": REALITY},

@@ -17,7 +17,7 @@ simulator samples from the same (s, a), beside the same for K fresh simulator sa
 learned s' farther than r from all of them is "out of the simulator's support" (a move through
 a wall the world blocks, a jump the world never makes; a leak of exactly r sits on the
 boundary, so a radius below one move catches one-move leaks). Static dimensions
-(``state_kinds`` "static") must come out of f_T exactly as they went in.
+(``state_kinds`` "static" and "parameter") must come out of f_T exactly as they went in.
 
 Likelihood: what the particle filter asks of l, for one observation o (of the true s', a), to
 rank candidate states: the true s' against B - 1 shuffled states (the next states of other
@@ -177,7 +177,7 @@ def transition_support(model: WorldModel, simulator: WorldModel, held: Dataset, 
     r0 = min(radii)
     by_action = {(action_names[k] if action_names else str(k)): float((nearest_learned[a == k] > r0).double().mean())
                  for k in range(model.num_actions) if bool((a == k).any())}
-    static = [j for j, kind in enumerate(kinds) if kind == "static"]
+    static = [j for j, kind in enumerate(kinds) if kind in ("static", "parameter")]
     return {
         "conditions": M, "samples_per_condition": K, "radii": list(radii),
         "out_of_support": out,

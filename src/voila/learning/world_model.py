@@ -39,6 +39,8 @@ from voila.learning.trainer import component_done, load_component
 from voila.pomdp import WorldModel, check_actions, check_observations, check_states
 from voila.problems import STATE_KINDS
 
+CONSTANT_KINDS = ("static", "parameter")  # state kinds f_T copies unchanged
+
 MODEL_FORMAT = "voila-learned-world-model"
 MODEL_VERSION = 1
 COMPONENTS = ("transition_diffusion", "transition_distilled", "observation_diffusion", "observation_distilled",
@@ -68,7 +70,7 @@ class StateLayout:
         if unknown:
             raise ValueError(f"unknown state kinds {unknown}; known: {', '.join(STATE_KINDS)}")
         self.kinds = tuple(kinds)
-        self.dynamic = [d for d, k in enumerate(self.kinds) if k != "static"]  # the X dims f_T predicts
+        self.dynamic = [d for d, k in enumerate(self.kinds) if k not in CONSTANT_KINDS]  # the X dims f_T predicts
         if not self.dynamic:
             raise ValueError("every state dimension is static: there is no transition to learn")
         # positions within delta [B, X] of the angle dims, and state dims to round

@@ -48,6 +48,7 @@ def test_cli_sweep_writes_a_table_of_every_cell_and_resumes(tmp_path, capsys, on
     ("--particles", "0,10", "--particles values must be >= 1"),
     ("--planner-option", "nope=1,2", "unknown --planner-option 'nope'"),
     ("--seeds", "5-1", "--seeds takes FIRST-LAST"),
+    ("--planner-option", "k_o=1,", "--planner-option takes KEY=VALUE, got 'k_o='"),
 ])
 def test_cli_sweep_names_a_bad_grid_flag(tmp_path, capsys, flag, value, message):
     code = main(["sweep", "floor-positioning", flag, value, "--out", str(tmp_path / "s")])

@@ -21,7 +21,7 @@ def parse_options(config_cls, pairs: list[str], flag: str, exclude: tuple[str, .
     options = {}
     for pair in pairs:
         key, sep, text = pair.partition("=")
-        if not sep or not key:
+        if not sep or not key or not text:
             raise ValueError(f"{flag} takes KEY=VALUE, got {pair!r}")
         if key not in known:
             raise ValueError(f"unknown {flag} {key!r} of {config_cls.__name__}; known: {', '.join(known)}")

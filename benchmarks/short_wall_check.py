@@ -1,9 +1,9 @@
 """FloorPositioning's short walls with a learned world model: does f_T let blocked moves through,
 and does a robot that starts beside a wall get past it?
 
-1. Leaks: every move of a grid of states in the short walls' bands (x in [0.30, 1.30] by 1 cm, y
-   1 cm apart in each band) that one of the short walls blocks; the share of f_T samples that move
-   by more than 2 cm.
+1. Leaks: every move of a grid of states in the short walls' bands that one of the short walls
+   blocks (``floor_positioning.held_moves``, the set ``voila assess`` checks too); the share of f_T
+   samples that move by more than 2 cm.
 2. Runs (``--runs-per-start N``): VOPP on the learned model from six states beside a short wall,
    the goal on the other side, the belief concentrated on the true state, at most 45 steps at
    1 s a step; how many reach the goal.
@@ -20,30 +20,11 @@ import torch
 import voila
 from voila.agent import run_episode
 from voila.belief import ParticleBelief
-from voila.envs.floor_positioning import SHORT_WALLS, attempted_moves, columns
+from voila.envs.floor_positioning import held_moves
 from voila.learning import load_world_model
 from voila.planning import VOPP, VOPPConfig
 
 STARTS = [(1.24, 0.58), (1.23, 0.93), (1.26, 0.55), (0.38, 0.05), (0.36, 0.45), (0.37, 0.07)]
-
-
-def wall_blocked_moves(world) -> tuple[torch.Tensor, torch.Tensor]:
-    """States ``[M, 2]`` and actions ``[M]`` whose move a short wall blocks (nothing else does)."""
-    xs = torch.arange(0.30, 1.305, 0.01)
-    ys = torch.cat([torch.arange(lo + 0.005, hi, 0.01) for _, lo, hi in SHORT_WALLS])
-    grid = torch.cartesian_prod(xs, ys)
-    states = grid.repeat_interleave(9, 0)
-    actions = torch.arange(9).repeat(grid.shape[0])
-    moved = world.sample_next_states(states, actions)
-    x, y = columns(states)
-    nx, ny = attempted_moves(x, y, actions)
-    crosses = torch.zeros_like(actions, dtype=torch.bool)
-    for wx in {w[0] for w in SHORT_WALLS}:
-        crosses |= (x - wx) * (nx - wx) < 0
-    same_floor = (ny < 0.5) == (y < 0.5)
-    inside = (nx > 0) & (nx < 2) & (ny > 0) & (ny < 1)
-    blocked = (moved == states).all(dim=1) & (actions != 4) & crosses & same_floor & inside
-    return states[blocked], actions[blocked]
 
 
 def main() -> None:
@@ -56,7 +37,7 @@ def main() -> None:
     torch.set_num_threads(1)
     problem = voila.make("floor-positioning")
     model = load_world_model(args.model)
-    states, actions = wall_blocked_moves(problem.true_model)
+    states, actions = held_moves(problem.true_model)["short walls"]
     rep_s, rep_a = states.repeat_interleave(args.samples, 0), actions.repeat_interleave(args.samples)
     samples = model.sample_next_states(rep_s, rep_a, generator=torch.Generator().manual_seed(0))
     leak = float(((samples - rep_s).norm(dim=1) > 0.02).float().mean())

@@ -5,8 +5,8 @@ import pytest
 from voila.experiments.pipeline import ExperimentConfig, run_experiment
 
 TINY = json.dumps({name: {"width": 32, "num_layers": 2, "steps": 40, "batch_size": 64, "warmup_steps": 5}
-                   for name in ["transition_diffusion", "transition_distilled", "observation_diffusion",
-                                "observation_distilled", "likelihood"]})
+                   for name in ["transition_diffusion", "transition_distilled", "observation_mean",
+                                "observation_diffusion", "observation_distilled", "likelihood"]})
 
 
 @pytest.mark.filterwarnings("ignore")

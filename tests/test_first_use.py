@@ -28,7 +28,8 @@ from voila.pretrained import ROOT
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 TINY = {k: {"width": 32, "num_layers": 2, "steps": 40, "batch_size": 64, "warmup_steps": 5}
-        for k in ("transition_diffusion", "transition_distilled", "observation_diffusion", "observation_distilled")
+        for k in ("transition_diffusion", "transition_distilled", "observation_mean", "observation_diffusion",
+              "observation_distilled")
         } | {"likelihood": {"width": 32, "num_layers": 2, "steps": 20, "batch_size": 32, "warmup_steps": 5},
              "distill_ode_steps": 3, "distill_targets_per_row": 1}
 # two greedy episodes on the true model: under a second

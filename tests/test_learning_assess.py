@@ -11,8 +11,8 @@ import torch
 import voila
 from voila.cli import main
 from voila.learning import FAST, load_world_model, train_world_model
-from voila.learning.assess import (NO_EXACT, assess, has_exact_likelihood, likelihood_ranking, nearby_states,
-                                   transition_support)
+from voila.learning.assess import (NO_EXACT, assess, fidelity_table, has_exact_likelihood, held_move_leak,
+                                   likelihood_ranking, nearby_states, transition_support, twin_calibration)
 from voila.learning.data import collect_problem
 from voila.pomdp import WorldModel
 from voila.problems import REGISTRY, register
@@ -21,7 +21,8 @@ import toy_problem
 
 TINY = {
     k: {"width": 32, "num_layers": 2, "steps": 40, "batch_size": 64, "warmup_steps": 5}
-    for k in ("transition_diffusion", "transition_distilled", "observation_diffusion", "observation_distilled")
+    for k in ("transition_diffusion", "transition_distilled", "observation_mean", "observation_diffusion",
+              "observation_distilled")
 } | {"likelihood": {"width": 32, "num_layers": 2, "steps": 20, "batch_size": 32, "warmup_steps": 5},
      "distill_ode_steps": 3, "distill_targets_per_row": 1}
 SMALL = {"conditions": 20, "samples": 8, "steps": (1, 3), "candidates": 8, "observations": 64}
@@ -91,7 +92,7 @@ def test_assess_floor_positioning_compares_with_the_exact_likelihood(fp_data, tm
     lik = rep["likelihood"]
     assert set(lik["shuffled"]) == {"learned_float32", "learned_bfloat16", "exact"} and "exact_comparisons" not in lik
     assert lik["shuffled"]["exact"]["auc"] > 0.95 and lik["nearby_0.05"]["exact"]["auc"] > 0.95
-    assert set(lik["spearman_learned_float32_vs_exact"]) == {"shuffled", "nearby_0.025", "nearby_0.05"}
+    assert set(lik["spearman_learned_float32_vs_exact"]) == {"shuffled", "nearby_0.01", "nearby_0.025", "nearby_0.05"}
     assert -1 <= lik["pearson_learned_bfloat16_vs_exact"]["nearby_0.05"] <= 1
     support = rep["transition_support"]
     assert support["radii"] == list(problem.spec.assess_radii) and support["out_of_support"]["0.05"]["simulator"] == 0.0  # deterministic
@@ -107,9 +108,14 @@ def test_assess_command_without_an_exact_likelihood(samples_only, tmp_path):
                  "--override", json.dumps(TINY)]) == 0
     path = tmp_path / "assess.json"
     assert main(["assess", str(tmp_path / "m"), "--conditions", "10", "--samples", "8", "--ode-steps", "1,3",
-                 "--candidates", "8", "--observations", "40", "--json", str(path)]) == 0
+                 "--candidates", "8", "--observations", "40", "--moment-conditions", "20", "--moment-samples", "16",
+                 "--moment-ode-steps", "2", "--json", str(path)]) == 0
     rep = json.loads(path.read_text())
     assert rep["problem"] == samples_only and rep["split"] == "train"
+    # a problem that declares no held moves and no twins: said so, and the table has the rest
+    assert "declares no held moves" in rep["held_move_leak"] and "declares no observation twins" in rep["twin_calibration"]
+    assert "noise sd" in rep["fidelity_table"] and "held moves" not in rep["fidelity_table"]
+    assert rep["observation_moments"]["samples_per_condition"] == 16
     lik = rep["likelihood"]
     assert lik["exact_comparisons"] == NO_EXACT and "NotImplementedError" in NO_EXACT
     assert set(lik["shuffled"]) == set(lik["nearby_0.1"]) == {"learned_float32", "learned_bfloat16"}
@@ -181,3 +187,63 @@ def test_nearby_states_lie_at_the_radius_in_the_movable_dimensions():
     assert torch.allclose(diff.norm(dim=1), torch.full((500,), 0.2, dtype=torch.float64))
     assert bool((near[:, 2] == 2.0).all()) and bool((near[:, 1] < torch.pi).all())
     assert bool((near[:, 1] < 0).any())  # some wrapped past pi
+
+
+def test_held_move_leak_tells_a_world_without_walls_from_the_simulator():
+    """FloorPositioning's declared held moves: every one held by the world, none by a world
+    without walls; the leak check reports 0 for the simulator and 1 for the wall-less world."""
+    from voila.envs.floor_positioning import STAY, FloorPositioningWorld, attempted_moves, columns, held_moves
+
+    class NoWalls(FloorPositioningWorld):
+        def sample_next_states(self, states, actions, generator=None):
+            return torch.stack(attempted_moves(*columns(states), actions), dim=1)
+
+    sim = FloorPositioningWorld()
+    sets = held_moves(sim)
+    assert set(sets) == {"short walls", "middle wall"}
+    for states, actions in sets.values():
+        assert states.shape[0] > 100 and bool((actions != STAY).all())
+        assert bool((sim.sample_next_states(states, actions) == states).all())
+    rep = held_move_leak(NoWalls(), sim, sets, radius=0.01, samples=2, seed=0)
+    assert {k: (v["learned"], v["simulator"]) for k, v in rep.items() if isinstance(v, dict)} == {
+        "short walls": (1.0, 0.0), "middle wall": (1.0, 0.0)}
+    assert held_move_leak(sim, sim, sets, radius=0.01, samples=2, seed=0)["short walls"]["learned"] == 0.0
+
+
+def test_twin_calibration_is_zero_for_the_exact_likelihood_and_not_for_a_floor_biased_one(fp_data):
+    """Twins (the same place on the other floor) that no observation tells apart: the exact
+    likelihood gives them equal scores; one that adds 1 nat on the lower floor and N(0, 0.5^2)
+    noise per state invents evidence of mean +-1 (by the floor of s') and sd > 0.5."""
+    from voila.envs.floor_positioning import FloorPositioningWorld, observation_twin
+
+    sim = FloorPositioningWorld()
+    twins = observation_twin(fp_data.next_states.double())
+    assert torch.equal(observation_twin(twins), fp_data.next_states.double())
+
+    class FloorBiased(FloorPositioningWorld):
+        def log_likelihood(self, next_states, actions, observations):
+            noise = 0.5 * torch.sin(1e4 * next_states[:, 0] + 7e3 * next_states[:, 1])  # a fixed function of s'
+            return super().log_likelihood(next_states, actions, observations) + (next_states[:, 1] < 0.5) + noise
+
+    exact = twin_calibration(sim, sim, fp_data, observation_twin, observations=1000, exact=True, seed=0)
+    assert exact["pairs"] > 200 and abs(exact["mean"]) < 1e-5 and exact["sd"] < 1e-5
+    biased = twin_calibration(FloorBiased(), sim, fp_data, observation_twin, observations=1000, exact=True, seed=0)
+    assert biased["pairs"] == exact["pairs"] and biased["sd"] > 0.9  # +-1 by floor, plus the noise
+    assert abs(biased["mean"]) < 0.3  # as many lower-floor as upper-floor s'
+
+
+def test_the_fidelity_table_reports_every_measure(fp_data, tmp_path):
+    problem, data = voila.make("floor-positioning"), fp_data
+    cfg = FAST.override(TINY)
+    train_world_model(data, tmp_path, cfg)
+    _, held = data.split(cfg.holdout_fraction, cfg.seed)
+    rep = assess(load_world_model(tmp_path, diffusion=True), problem, held, moment_conditions=30, moment_samples=64,
+                 moment_ode_steps=3, **SMALL)
+    om = rep["observation_moments"]
+    assert len(om["simulator_sd"]) == 4 and all(abs(v - 0.01) < 0.002 for v in om["simulator_sd"])
+    assert all(v < 0.003 for v in om["simulator_floor"])  # 64 samples of sd 0.01: ~0.0008
+    assert set(om) >= {"distilled", "diffusion_3_steps"}
+    table = fidelity_table(rep, problem.spec.observation_names)
+    for text in ("(left, down, right, up)", "short walls", "middle wall", "free moves within 0.01", "l(s') - l(twin)"):
+        assert text in table, text
+    assert len(table.splitlines()) == 2 + 3 + 2 + 3 + 1

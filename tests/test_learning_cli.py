@@ -8,7 +8,8 @@ from voila.cli import main
 
 TINY = {
     k: {"width": 32, "num_layers": 2, "steps": 40, "batch_size": 64, "warmup_steps": 5}
-    for k in ("transition_diffusion", "transition_distilled", "observation_diffusion", "observation_distilled")
+    for k in ("transition_diffusion", "transition_distilled", "observation_mean", "observation_diffusion",
+              "observation_distilled")
 } | {"likelihood": {"width": 32, "num_layers": 2, "steps": 20, "batch_size": 32, "warmup_steps": 5},
      "distill_ode_steps": 3, "distill_targets_per_row": 1}
 

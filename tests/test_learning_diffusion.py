@@ -120,3 +120,87 @@ def test_distillation_matches_its_teacher(trained, tmp_path):
     assert float(err.median()) < 0.15 * SEP, float(err.median())
     assert d_student <= 1.5 * d_teacher + 0.02, (d_student, d_teacher)
     assert math.isfinite(d_student)
+
+
+def test_held_rows_are_unmoved_rows_of_actions_that_usually_move():
+    from voila.learning.training import boosted_rows, held_rows
+
+    # action 0 moves in 3 of 4 rows (one held), action 1 never moves (a STAY): only row 3 is held
+    delta = torch.tensor([[0.1, 0.0], [0.0, 0.1], [0.1, 0.1], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    a = torch.tensor([0, 0, 0, 0, 1, 1])
+    held = held_rows(delta, a, num_actions=3)
+    assert held.tolist() == [False, False, False, True, False, False]
+    rows = boosted_rows(held, 4.0)
+    assert sorted(rows.tolist()) == [0, 1, 2, 3, 3, 3, 3, 4, 5]
+    assert torch.equal(boosted_rows(held, 1.0), torch.arange(6))
+    with pytest.raises(ValueError, match="transition_held_boost must be >= 1"):
+        boosted_rows(held, 0.4)
+
+
+def test_a_centred_sampler_gets_a_small_noise_on_a_large_signal_right(tmp_path):
+    """x = 3 sin(3c) + N(0, 0.01^2) over c in [-1, 1] (noise 1% of the signal's spread): centred on a
+    fitted mean and scaled by the residual's robust spread, the diffusion model's samples have
+    the noise's sd within 15% and a mean within 0.005 of the truth."""
+    from voila.learning.regression import MeanRegressor
+
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    n, noise = 8000, 0.01
+    c = torch.rand(n, 1, generator=g) * 2 - 1
+    a = torch.zeros(n, dtype=torch.int64)
+    signal = lambda c: 3 * torch.sin(3 * c)  # noqa: E731
+    x = signal(c) + noise * torch.randn(n, 1, generator=g)
+    cfg = ComponentConfig(width=64, num_layers=3, steps=1500, batch_size=256, lr=3e-3, warmup_steps=50)
+    mean = MeanRegressor(1, 1, 1, 64, 3)
+    mean.fit_normalizers(c, x)
+    fit("mean", mean, lambda i, gen: mean.loss(c[i], a[i], x[i]), n, cfg, tmp_path)
+    r = x - mean.in_chunks(c, a)
+    model = DiffusionSampler(1, 1, 1, width=64, num_layers=3, time_dim=16)
+    model.fit_normalizers(c, r, robust_x=True)
+    fit("residual", model, lambda i, gen: model.loss(c[i], a[i], r[i], gen), n, cfg, tmp_path)
+    cc = torch.linspace(-0.9, 0.9, 8)[:, None].repeat_interleave(512, 0)
+    aa = torch.zeros(cc.shape[0], dtype=torch.int64)
+    with torch.no_grad():
+        out = (mean(cc, aa) + model.sample(cc, aa, torch.randn(cc.shape[0], 1, generator=g), 25)).reshape(8, 512)
+    sd = out.std(dim=1)
+    err = (out.mean(dim=1) - signal(cc[::512, 0])).abs()
+    assert bool(((sd > 0.85 * noise) & (sd < 1.15 * noise)).all()), sd
+    assert float(err.max()) < 0.005, err
+
+
+def test_distillation_targets_are_reused_only_for_the_teacher_that_made_them(tmp_path, monkeypatch):
+    from voila.learning import training
+    from voila.learning.config import FAST
+    from voila.learning.trainer import save_component
+
+    (tmp_path / "checkpoints").mkdir()
+    teacher = DiffusionSampler(1, 2, 2, width=16, num_layers=2, time_dim=8)
+    c, a = torch.rand(50, 1), torch.randint(2, (50,))
+    teacher.fit_normalizers(c, torch.randn(50, 2))
+    calls = []
+    real = training.ode_targets
+    monkeypatch.setattr(training, "ode_targets", lambda *args, **kw: calls.append(1) or real(*args, **kw))
+    cfg = FAST.replace(distill_ode_steps=2, distill_targets_per_row=1)
+
+    def targets():
+        return training._distill_targets(tmp_path, "m_distilled", teacher, c, a, cfg, seed=0)[3]
+
+    save_component(tmp_path, "m_diffusion", teacher, {"module": teacher.config()})
+    first = targets()
+    assert torch.equal(targets(), first) and len(calls) == 1  # the cache
+    with torch.no_grad():
+        teacher.denoiser.body[-1].bias.add_(1.0)  # a retrained teacher
+    save_component(tmp_path, "m_diffusion", teacher, {"module": teacher.config()})
+    second = targets()
+    assert len(calls) == 2 and not torch.allclose(second, first)
+
+
+def test_a_robust_normaliser_scales_by_the_core_not_the_outliers():
+    from voila.learning.nets import Normalizer
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(20000, 2, generator=g) * torch.tensor([0.01, 2.0])
+    x[:1000, 0] = 5.0  # 5% far misses in the first dimension
+    robust, plain = Normalizer(2).fit(x, robust=True), Normalizer(2).fit(x)
+    assert abs(float(robust.std[0]) / 0.01 - 1) < 0.1 and float(plain.std[0]) > 100 * 0.01
+    assert abs(float(robust.std[1]) / 2.0 - 1) < 0.05 and abs(float(robust.mean[0])) < 0.002

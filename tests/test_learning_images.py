@@ -54,7 +54,7 @@ def tiny():
     return FAST.replace(
         profile="tiny",
         transition_diffusion=c(32, 40), transition_distilled=c(32, 40),
-        observation_diffusion=c(64, 150), observation_distilled=c(64, 150),
+        observation_mean=c(64, 150), observation_diffusion=c(64, 150), observation_distilled=c(64, 150),
         likelihood=c(32, 100, 32), autoencoder=c(64, 300, 32),
         distill_ode_steps=4, distill_targets_per_row=1, latent_dim=8)
 

@@ -24,7 +24,8 @@ def tiny(transition_steps=300, other_steps=40):
     return FAST.replace(
         profile="tiny",
         transition_diffusion=c(64, transition_steps), transition_distilled=c(64, transition_steps),
-        observation_diffusion=c(32, other_steps), observation_distilled=c(32, other_steps),
+        observation_mean=c(32, other_steps), observation_diffusion=c(32, other_steps),
+        observation_distilled=c(32, other_steps),
         likelihood=c(32, other_steps, 32), autoencoder=c(32, other_steps, 32),
         distill_ode_steps=4, distill_targets_per_row=1)
 

@@ -22,7 +22,7 @@ def tiny(steps=120, lik_steps=60, ae_steps=120, **extra):
     return FAST.replace(
         profile="tiny",
         transition_diffusion=c(64, steps), transition_distilled=c(64, steps),
-        observation_diffusion=c(64, steps), observation_distilled=c(64, steps),
+        observation_mean=c(64, steps), observation_diffusion=c(64, steps), observation_distilled=c(64, steps),
         likelihood=c(32, lik_steps, 32), autoencoder=c(64, ae_steps, 32),
         distill_ode_steps=4, distill_targets_per_row=1, latent_dim=8, **extra)
 

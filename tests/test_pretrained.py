@@ -4,8 +4,9 @@ import shutil
 import pytest
 import torch
 
+from voila.learning.world_model import planning_components
 from voila.planning import make_planner
-from voila.pretrained import (MANIFEST, PLANNING_COMPONENTS, ROOT, PretrainedModelError, available, load_pretrained,
+from voila.pretrained import (MANIFEST, ROOT, PretrainedModelError, available, load_pretrained,
                               read_manifest, ship, verify)
 from voila.problems import DEFAULT_PROBLEM, make
 
@@ -21,7 +22,8 @@ def test_the_shipped_model_holds_what_planning_needs_and_how_to_remake_it():
     assert DEFAULT_PROBLEM in available()
     directory = ROOT / DEFAULT_PROBLEM
     manifest = verify(directory)
-    expected = {"model.json", *(f"{n}{s}" for n in PLANNING_COMPONENTS for s in (".safetensors", ".json"))}
+    meta = json.loads((directory / "model.json").read_text())
+    expected = {"model.json", *(f"{n}{s}" for n in planning_components(meta) for s in (".safetensors", ".json"))}
     assert set(manifest["files"]) == expected  # no diffusion teachers, checkpoints or logs
     assert sum((directory / name).stat().st_size for name in expected) < 5_000_000
     collect, train = manifest["reproduce"]

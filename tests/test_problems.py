@@ -148,7 +148,7 @@ def test_a_learned_model_trained_briefly_loads_and_plans_one_step(spec, tmp_path
     data = collect_problem(problem, 600, seed=0, num_envs=8)
     assert data.header["state_kinds"] == list(spec.state_kinds) and data.header["split"] == spec.data_split
     tiny = {name: {"width": 32, "num_layers": 2, "steps": 30, "batch_size": 64, "warmup_steps": 5}
-            for name in ("transition_diffusion", "transition_distilled", "observation_diffusion",
+            for name in ("transition_diffusion", "transition_distilled", "observation_mean", "observation_diffusion",
                          "observation_distilled", "likelihood", "autoencoder")}
     cfg = PROFILES["fast"].override({**tiny, "distill_target_batch": 4096})
     train_world_model(data, tmp_path / "model", cfg)

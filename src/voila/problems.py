@@ -67,6 +67,7 @@ class ProblemSpec:
     null_action: int  # the action with which reset's observation o_0 is taken
     action_names: tuple[str, ...] = ()  # a short name per action, for tables (empty: the ids)
     obs_dtype: str = "float32"  # "float32" (vector readings) or "uint8" (images [C, H, W])
+    observation_names: tuple[str, ...] = ()  # a short name per reading of a vector observation, for tables (empty: the indices)
     world_variants: Mapping[str, Mapping[str, Any]] = field(default_factory=lambda: {"default": {}})  # name -> world options
     reference_world: str = "default"  # the variant whose true model the agent is given ("true" model)
     sample_start: Callable[..., torch.Tensor] | None = None  # a split's true start states; None: b_0
@@ -80,6 +81,8 @@ class ProblemSpec:
     filter_options: Mapping[str, Any] = field(default_factory=dict)  # FilterConfig fields other than lam
     train_override: Mapping[str, Any] = field(default_factory=dict)  # merged into every training profile
     assess_radii: tuple[float, ...] = (0.1,)  # distances (state units) of `voila assess`'s neighbour checks
+    held_moves: Callable[[WorldModel], Mapping[str, tuple[torch.Tensor, torch.Tensor]]] | None = None  # world -> name -> (states [M, S], actions [M]) a wall holds in place, for assess's leak check
+    observation_twin: Callable[[torch.Tensor], torch.Tensor] | None = None  # states [M, S] -> states no observation tells apart from them (where the simulator's likelihood agrees), for assess's likelihood calibration
     paper_columns: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(default_factory=dict)  # split -> column -> row
     plot_dims: tuple[int, int] = (0, 1)  # the state dimensions drawn as (x, y) in belief figures
     draw_world: Callable[[Any, Problem], None] | None = None  # draws the world on a matplotlib axis (labelled artists enter the legend)

@@ -1,4 +1,5 @@
-"""``voila assess``: learned samplers, f_T's support and the likelihood's ranking against the simulator."""
+"""``voila assess``: learned samplers, f_T's support and the likelihood's ranking against the simulator,
+and one table of the models' fidelity (f_Z's moments, f_T's held-move leak and free moves, l's twin calibration)."""
 
 import json
 from pathlib import Path
@@ -19,13 +20,17 @@ def register(subparsers) -> None:
                         help="B: candidate states per observation in the likelihood ranking")
     parser.add_argument("--observations", type=int, default=2048,
                         help="held-out observations of the likelihood ranking")
+    parser.add_argument("--moment-conditions", type=int, default=400,
+                        help="held-out s' of f_Z's mean and noise per reading")
+    parser.add_argument("--moment-samples", type=int, default=256, help="draws per s' of each sampler there")
+    parser.add_argument("--moment-ode-steps", type=int, default=25, help="ODE steps of the teacher there")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.set_defaults(func=run)
 
 
 def run(args) -> None:
-    from voila.learning.assess import assess
+    from voila.learning.assess import assess, fidelity_table
     from voila.learning.data import load_dataset
     from voila.learning.world_model import load_world_model, read_model_meta
     from voila.problems import make, spec
@@ -43,9 +48,13 @@ def run(args) -> None:
     # the simulator of the world the data came from (its split), with the problem's radii and state kinds
     problem = make(meta["problem"], split=data.header.get("split") or spec(meta["problem"]).data_split)
     report = assess(model, problem, held, conditions=args.conditions, samples=args.samples, steps=steps,
-                    candidates=args.candidates, observations=args.observations, seed=args.seed, bf16_model=bf16)
+                    candidates=args.candidates, observations=args.observations, seed=args.seed, bf16_model=bf16,
+                    moment_conditions=args.moment_conditions, moment_samples=args.moment_samples,
+                    moment_ode_steps=args.moment_ode_steps)
     report["model"] = str(args.model)
+    report["fidelity_table"] = fidelity_table(report, problem.spec.observation_names)
     print(json.dumps(report, indent=2))
+    print(report["fidelity_table"])
     if args.json:
         write_json(args.json, report)
         print(f"report written to {args.json}")

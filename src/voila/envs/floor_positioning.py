@@ -274,6 +274,46 @@ def belief_caption(problem, particles: torch.Tensor, weights: torch.Tensor) -> s
     return f"P(upper floor) = {float((weights * (particles[:, 1] > MIDDLE_WALL_Y)).sum()):.2f}"
 
 
+def held_moves(world: WorldModel) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """The moves a wall holds, for ``voila assess``'s leak check: ``{"short walls": (states [M, 2],
+    actions [M]), "middle wall": ...}``. A 1 cm grid of the short walls' bands (x in [0.30, 1.30])
+    and of the middle wall's 5 cm either side, each with every action whose move crosses that
+    wall on the same floor (short walls) or to the other floor (middle wall) and that ``world``
+    holds in place; moves out of the arena are left out (the border holds them)."""
+    xs = torch.arange(0.30, 1.305, 0.01, dtype=torch.float64)
+    bands = torch.cat([torch.arange(lo + 0.005, hi, 0.01, dtype=torch.float64) for _, lo, hi in SHORT_WALLS])
+    near_middle = torch.arange(MIDDLE_WALL_Y - 0.045, MIDDLE_WALL_Y + 0.05, 0.01, dtype=torch.float64)
+    out = {}
+    for name, grid in (("short walls", torch.cartesian_prod(xs, bands)),
+                       ("middle wall", torch.cartesian_prod(torch.arange(0.05, 1.955, 0.01, dtype=torch.float64),
+                                                            near_middle))):
+        states = grid.repeat_interleave(NUM_ACTIONS, 0)
+        actions = torch.arange(NUM_ACTIONS).repeat(grid.shape[0])
+        x, y = columns(states)
+        nx, ny = attempted_moves(x, y, actions)
+        inside = (nx > 0) & (nx < ARENA_WIDTH) & (ny > 0) & (ny < ARENA_HEIGHT)
+        same_floor = (ny < MIDDLE_WALL_Y) == (y < MIDDLE_WALL_Y)
+        if name == "short walls":
+            crosses = torch.zeros_like(inside)
+            for wx, _ in WALLS_BY_X:
+                crosses |= (x - wx) * (nx - wx) < 0
+            crosses &= same_floor
+        else:
+            crosses = ~same_floor
+        held = (world.sample_next_states(states, actions) == states).all(dim=1) & (actions != STAY)
+        keep = held & crosses & inside
+        out[name] = (states[keep], actions[keep])
+    return out
+
+
+def observation_twin(states: torch.Tensor) -> torch.Tensor:
+    """The same place on the other floor, (x, y +- 0.5): ``[B, 2] -> [B, 2]``. Outside the short
+    walls' bands it has the same readings, so no observation tells the two apart."""
+    x, y = columns(states)
+    other = torch.where(y < MIDDLE_WALL_Y, y + MIDDLE_WALL_Y, y - MIDDLE_WALL_Y)
+    return torch.stack([x, other], dim=1)
+
+
 def _spec():
     from voila.problems import ProblemSpec
 
@@ -285,11 +325,14 @@ def _spec():
         state_kinds=("continuous", "continuous"),
         null_action=STAY,
         action_names=("SW", "S", "SE", "W", "STAY", "E", "NW", "N", "NE"),
+        observation_names=("left", "down", "right", "up"),
         task_variants={"swapped goals": {"true_goals": ((0.0, 0.25), (2.0, 0.75)),
                                          "false_goals": ((2.0, 0.25), (0.0, 0.75))}},
         collect_envs=50,  # 50 random walks of 1,000 steps: long ones reach the arena's edges
         collect_episode_length=1000,
-        assess_radii=(0.025, 0.05),  # half a step, one step
+        assess_radii=(0.01, 0.025, 0.05),  # a fifth of a step, half a step, one step
+        held_moves=held_moves,
+        observation_twin=observation_twin,
         paper_columns={"default": {  # the paper's table 1 (100 test runs)
             "paper VOiLA": {"success_rate": 1.00, "return": "57.7 +- 2.2", "transitions": "50K",
                             "collection_time_s": 1.9, "training_time_s": 2207, "planning_time_s": 1.0},

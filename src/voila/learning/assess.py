@@ -174,6 +174,9 @@ def transition_support(model: WorldModel, simulator: WorldModel, held: Dataset, 
     nearest_sim = _state_distances(fresh, sim, kinds).min(dim=2).values
     out = {f"{r:g}": {"learned": float((nearest_learned > r).double().mean()),
                     "simulator": float((nearest_sim > r).double().mean())} for r in radii}
+    moved = (sim != s[:, None].double()).any(dim=2).all(dim=1)  # [M]: conditions whose every simulator s' moved
+    free = {f"{r:g}": {"learned": float((nearest_learned[moved] <= r).double().mean()),
+                     "simulator": float((nearest_sim[moved] <= r).double().mean())} for r in radii}
     r0 = min(radii)
     by_action = {(action_names[k] if action_names else str(k)): float((nearest_learned[a == k] > r0).double().mean())
                  for k in range(model.num_actions) if bool((a == k).any())}
@@ -181,6 +184,8 @@ def transition_support(model: WorldModel, simulator: WorldModel, held: Dataset, 
     return {
         "conditions": M, "samples_per_condition": K, "radii": list(radii),
         "out_of_support": out,
+        "free_moves_within": free,
+        "free_moves": int(moved.sum()),
         "out_of_support_by_action": {"radius": r0, "learned": by_action},
         "nearest_distance_median": {"learned": float(nearest_learned.median()),
                                     "simulator": float(nearest_sim.median())},
@@ -189,6 +194,8 @@ def transition_support(model: WorldModel, simulator: WorldModel, held: Dataset, 
             "out_of_support": "radius r (state units) -> share in [0, 1] of next states farther than r from every "
                               "simulator sample of the same (s, a): of the learned f_T's, and of fresh simulator "
                               "samples (the floor)",
+            "free_moves_within": "radius r -> share in [0, 1] of next states within r of the nearest simulator sample, "
+                                 "over the conditions where every simulator sample moved the state (free moves)",
             "out_of_support_by_action": "the learned share at the smallest radius, per action name",
             "nearest_distance_median": "median distance (state units) from a next state to its nearest simulator "
                                        "sample of the same (s, a): learned vs fresh simulator samples",
@@ -284,9 +291,131 @@ def likelihood_ranking(scorers: dict[str, WorldModel], held: Dataset, kinds: tup
     return out
 
 
+def observation_moments(model: LearnedWorldModel, simulator: WorldModel, held: Dataset, conditions: int,
+                        samples: int, ode_steps: int, seed: int) -> dict:
+    """f_Z's conditional mean and noise per observation dimension against the simulator's, on
+    ``conditions`` held-out (s', a) with ``samples`` = K draws each, for the distilled sampler and
+    its diffusion teacher at ``ode_steps``.
+
+    Per dimension: the median and 90th percentile over conditions of |mean_model - mean_sim|
+    (each a K-sample mean; ``simulator_floor`` is the same median for two independent simulator
+    means over sqrt(2), the part of the error that K samples leave), and the median over
+    conditions of each sampler's per-condition standard deviation. Images: over the pixels in
+    [0, 1], reported as the mean over pixels of each statistic.
+    """
+    g = torch.Generator().manual_seed(seed)
+    pick = _pick(held, conditions, g)
+    s2, a = held.next_states[pick], held.actions[pick]
+    M, K = s2.shape[0], samples
+    sr, ar = _repeat(s2, K), _repeat(a, K)
+
+    def draw(wm: WorldModel, dtype) -> torch.Tensor:
+        with unchecked():
+            return _flat(wm.sample_observations(sr.to(dtype), ar, generator=g), model.image).reshape(M, K, -1).double()
+
+    sim_a, sim_b = draw(simulator, torch.float64), draw(simulator, torch.float64)
+    per_dim = (lambda v: v.tolist()) if not model.image else (lambda v: float(v.mean()))  # noqa: E731
+    out = {"conditions": M, "samples_per_condition": K, "per_dimension": not model.image,
+           "simulator_sd": per_dim(sim_a.std(dim=1).median(dim=0).values),
+           "simulator_floor": per_dim((sim_a.mean(1) - sim_b.mean(1)).abs().median(dim=0).values / 2 ** 0.5)}
+    for name, wm in (("distilled", model), (f"diffusion_{ode_steps}_steps", model.with_sampler("diffusion", ode_steps))):
+        x = draw(wm, torch.float32)
+        err = (x.mean(1) - sim_a.mean(1)).abs()
+        out[name] = {"mean_error_median": per_dim(err.median(dim=0).values),
+                     "mean_error_p90": per_dim(err.quantile(0.9, dim=0)),
+                     "sd": per_dim(x.std(dim=1).median(dim=0).values)}
+    out["about"] = {
+        "mean_error_median / _p90": "median / 90th percentile over conditions of |model mean - simulator mean| per "
+                                    "observation dimension (observation units; images: pixels in [0, 1])",
+        "sd": "median over conditions of the per-condition standard deviation of the samples",
+        "simulator_floor": "the mean error that K simulator samples alone leave (two simulator means, over sqrt 2)",
+    }
+    return out
+
+
+def held_move_leak(model: WorldModel, simulator: WorldModel, sets, radius: float, samples: int, seed: int) -> dict:
+    """Per named set of held moves ``{name: (states [M, S], actions [M])}`` (``ProblemSpec.held_moves``):
+    the share of ``samples`` f_T draws per move that end farther than ``radius`` from the state
+    the world holds them at, beside the simulator's share."""
+    g = torch.Generator().manual_seed(seed)
+    out = {"radius": radius, "samples_per_move": samples}
+    for name, (states, actions) in sets.items():
+        sr, ar = _repeat(states, samples), _repeat(actions, samples)
+        with unchecked():
+            learned = model.sample_next_states(sr.float(), ar, generator=g).double()
+            sim = simulator.sample_next_states(sr.double(), ar, generator=g)
+        out[name] = {"moves": int(states.shape[0]),
+                     "learned": float(((learned - sr.double()).norm(dim=1) > radius).double().mean()),
+                     "simulator": float(((sim - sr.double()).norm(dim=1) > radius).double().mean())}
+    out["about"] = "set -> share in [0, 1] of next states farther than radius (state units) from the state a wall holds"
+    return out
+
+
+def twin_calibration(scorer: WorldModel, simulator: WorldModel, held: Dataset, twin, observations: int,
+                     exact: bool, seed: int) -> dict:
+    """l(s', a, o) - l(twin(s'), a, o) for held-out (s', a, o), where ``twin`` (``ProblemSpec.observation_twin``)
+    maps a state to one that no observation tells apart from it: it should be 0 (a spread is
+    evidence the likelihood invents, and the filter accumulates it step after step). With an
+    exact simulator likelihood, only pairs it scores equally on 8 fresh observations are kept."""
+    g = torch.Generator().manual_seed(seed)
+    pick = _pick(held, observations, g)
+    s2, a, o = held.next_states[pick].double(), held.actions[pick], held.observations[pick]
+    t = twin(s2)
+    if exact:
+        with unchecked():
+            same = torch.ones(s2.shape[0], dtype=torch.bool)
+            for _ in range(8):
+                fresh = simulator.sample_observations(s2, a, generator=g)
+                diff = simulator.log_likelihood(s2, a, fresh) - simulator.log_likelihood(t, a, fresh)
+                same &= diff.abs() < 1e-6
+        s2, t, a, o = s2[same], t[same], a[same], o[same]
+    if s2.shape[0] < 2:
+        return {"pairs": int(s2.shape[0]), "note": "fewer than 2 twin pairs that no observation tells apart"}
+    with unchecked():
+        d = (scorer.log_likelihood(s2.float(), a, o) - scorer.log_likelihood(t.float(), a, o)).double()
+    return {"pairs": int(s2.shape[0]), "mean": float(d.mean()), "sd": float(d.std()),
+            "about": "l(s') - l(twin(s')) in nats per observation, over pairs no observation tells apart (ideal: 0, 0)"}
+
+
+def fidelity_table(report: dict, obs_names: tuple[str, ...] = ()) -> str:
+    """The fidelity measures of an :func:`assess` report as one Markdown table."""
+    om, rows = report["observation_moments"], []
+    teacher = next(k for k in om if k.startswith("diffusion_"))
+    dims = len(om["simulator_sd"]) if om["per_dimension"] else 0
+    names = obs_names if len(obs_names) == dims else tuple(str(i) for i in range(dims))
+
+    def cells(v) -> str:
+        return " / ".join(f"{x:.4g}" for x in v) if isinstance(v, list) else f"{v:.4g}"
+
+    label = f" ({', '.join(names)})" if dims else " (mean over pixels)"
+    rows.append(("f_Z", f"median abs. error of the mean{label}", cells(om["distilled"]["mean_error_median"]),
+                 cells(om[teacher]["mean_error_median"]), cells(om["simulator_floor"]) + " (sampling floor)"))
+    rows.append(("f_Z", f"p90 abs. error of the mean{label}", cells(om["distilled"]["mean_error_p90"]),
+                 cells(om[teacher]["mean_error_p90"]), ""))
+    rows.append(("f_Z", f"noise sd{label}", cells(om["distilled"]["sd"]), cells(om[teacher]["sd"]),
+                 cells(om["simulator_sd"])))
+    leak = report.get("held_move_leak")
+    if isinstance(leak, dict):
+        for name, v in leak.items():
+            if isinstance(v, dict):
+                rows.append(("f_T", f"held moves let through, {name} ({v['moves']} moves, > {leak['radius']:g})",
+                             f"{v['learned']:.1%}", "", f"{v['simulator']:.1%}"))
+    free = report["transition_support"].get("free_moves_within", {})
+    for r, v in free.items():
+        rows.append(("f_T", f"free moves within {r} of the simulator's", f"{v['learned']:.1%}", "", f"{v['simulator']:.1%}"))
+    cal = report.get("twin_calibration")
+    if isinstance(cal, dict) and "sd" in cal:
+        rows.append(("l", f"l(s') - l(twin) over {cal['pairs']} pairs: mean, sd (nats)",
+                     f"{cal['mean']:+.3f}, {cal['sd']:.3f}", "", "0, 0"))
+    lines = [f"| component | measure | learned (distilled) | diffusion teacher, {teacher.split('_')[1]} steps | simulator |",
+             "|---|---|---|---|---|"]
+    return "\n".join(lines + [f"| {' | '.join(r)} |" for r in rows])
+
+
 def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions: int = 200, samples: int = 64,
            steps: tuple[int, ...] = DEFAULT_STEPS, candidates: int = 64, observations: int = 2048, seed: int = 0,
-           bf16_model: LearnedWorldModel | None = None) -> dict:
+           bf16_model: LearnedWorldModel | None = None, moment_conditions: int = 400, moment_samples: int = 256,
+           moment_ode_steps: int = 25) -> dict:
     """Everything ``voila assess`` reports (see the module docstring), against ``problem.simulator``
     with ``problem.spec``'s radii and state kinds."""
     t0 = time.perf_counter()
@@ -312,5 +441,13 @@ def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions
         "transition_support": transition_support(model, simulator, held, kinds, radii, conditions, samples, seed + 11,
                                                  spec.action_names),
         "likelihood": likelihood_ranking(scorers, held, kinds, radii, candidates, observations, exact, seed + 1),
+        "observation_moments": observation_moments(model, simulator, held, moment_conditions, moment_samples,
+                                                   moment_ode_steps, seed + 13),
+        "held_move_leak": (held_move_leak(model, simulator, spec.held_moves(simulator), min(radii), 8, seed + 17)
+                           if spec.held_moves else f"{spec.name} declares no held moves (ProblemSpec.held_moves)"),
+        "twin_calibration": (twin_calibration(model, simulator, held, spec.observation_twin, observations,
+                                              exact is not None, seed + 19)
+                             if spec.observation_twin else
+                             f"{spec.name} declares no observation twins (ProblemSpec.observation_twin)"),
         "assess_time_s": round(time.perf_counter() - t0, 3),
     }

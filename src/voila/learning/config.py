@@ -3,14 +3,22 @@
 - ``PAPER``: the paper's network sizes (transition denoiser 5 x 1024, observation denoiser
   5 x 512, distilled samplers 4 x 1024, likelihood 3 x 256, conv autoencoder with a 2 x 512 MLP
   to a 64-D latent). Schedules: 6,000 steps per denoiser, 4,000 per distilled sampler at a
-  higher learning rate (1e-3), ODE targets from 10 DDIM steps, 300 likelihood steps of
-  B = 256 (65,536 InfoNCE pairs each); bfloat16 autocast for the MLPs.
+  higher learning rate (1e-3), 300 likelihood steps of B = 256 (65,536 InfoNCE pairs each);
+  bfloat16 autocast for the MLPs.
 - ``FAST``: small networks (4 x 256 samplers, 3 x 128 likelihood) and short schedules, sized
   for a 2-core CPU (the whole of ``voila train`` in minutes on a small problem) and for
   planning, which calls f_T, f_Z and l on 10^4-10^5 rows many times a second, so small
   generators also plan faster. The transition models get 4x the observation models' steps:
   the moves a wall blocks are a small share of the data and f_T needs the longer schedule to
   learn them.
+
+Both centre the observation samplers on a least-squares mean mu(s', a) (``regression.py``; 8,000
+steps at lr 3e-3) and scale the residual by its robust spread; mu and the observation samplers
+see s' through 128 random Fourier features of scale 0.5 (the transition samplers: 1.5 in the fast
+profile, 3.0 in the paper one).
+Distillation targets come from 25 DDIM steps (10 under-disperse a noise of 1% of the signal).
+Rows where a wall held the state are drawn 10x as often by v_T and f_T. What each choice was
+worth on FloorPositioning is in the README.
 
 ``voila experiment`` merges a problem's ``ProblemSpec.train_override`` into the profile it runs;
 measurements of what each profile gives are in the README.
@@ -48,10 +56,14 @@ class TrainConfig:
     observation_distilled: ComponentConfig  # f_Z(s', a, omega_Z)
     likelihood: ComponentConfig  # l(s', a, o)
     autoencoder: ComponentConfig  # E, D (image observations only); width/num_layers of its MLPs
+    observation_mean: ComponentConfig | None = None  # mu(s', a) that f_Z and v_Z are centred on (regression.py); None: they model x itself
     latent_dim: int = 64  # dim of the image latent z (paper: 64)
     time_dim: int = 32  # sinusoidal features of tau fed to the denoisers
-    fourier_features: int = 0  # random Fourier features of the condition (s or s') for samplers (0 = off)
+    fourier_features: int = 0  # random Fourier features of the condition s of the transition samplers (0 = off)
     fourier_scale: float = 2.0  # std of their frequencies, in cycles per normalised unit
+    observation_fourier_features: int | None = None  # the same for s' of mu and the observation samplers (None: fourier_features)
+    observation_fourier_scale: float | None = None  # the std of their frequencies (None: fourier_scale)
+    transition_held_boost: float = 1.0  # rows where an action that usually moves the state left it unchanged (a wall held it) are drawn this many times as often by v_T and f_T
     distill_ode_steps: int = 25  # DDIM steps of the teacher when making distillation targets
     distill_targets_per_row: int = 4  # ODE targets per training row, each with a fresh omega
     distill_target_batch: int = 16384  # rows per batched ODE solve
@@ -71,8 +83,9 @@ class TrainConfig:
     def from_dict(cls, d: dict) -> TrainConfig:
         d = dict(d)
         for k in ("transition_diffusion", "transition_distilled", "observation_diffusion",
-                  "observation_distilled", "likelihood", "autoencoder"):
-            d[k] = ComponentConfig(**d[k])
+                  "observation_distilled", "likelihood", "autoencoder", "observation_mean"):
+            if d.get(k) is not None:
+                d[k] = ComponentConfig(**d[k])
         return cls(**d)
 
     def replace(self, **changes) -> TrainConfig:
@@ -85,7 +98,7 @@ class TrainConfig:
         for k, v in changes.items():
             if k not in d:
                 raise ValueError(f"unknown training option {k!r}; known: {', '.join(sorted(d))}")
-            if isinstance(d[k], dict):
+            if isinstance(d[k], dict) and v is not None:
                 unknown = set(v) - set(d[k])
                 if unknown:
                     raise ValueError(f"unknown option(s) {sorted(unknown)} of {k!r}; known: {', '.join(sorted(d[k]))}")
@@ -103,10 +116,14 @@ PAPER = TrainConfig(
     observation_distilled=ComponentConfig(width=1024, num_layers=4, steps=4000, batch_size=1024, lr=1e-3, amp=True),
     likelihood=ComponentConfig(width=256, num_layers=3, steps=300, batch_size=256, lr=3e-4, warmup_steps=50, amp=True),
     autoencoder=ComponentConfig(width=512, num_layers=2, steps=5000, batch_size=128, lr=3e-4),
-    distill_ode_steps=10,
+    observation_mean=ComponentConfig(width=512, num_layers=4, steps=8000, batch_size=1024, lr=2e-3, amp=True),
+    distill_ode_steps=25,
     distill_targets_per_row=2,
     fourier_features=128,
     fourier_scale=3.0,
+    observation_fourier_features=128,
+    observation_fourier_scale=0.5,
+    transition_held_boost=10.0,
 )
 
 FAST = TrainConfig(
@@ -117,11 +134,15 @@ FAST = TrainConfig(
     observation_distilled=ComponentConfig(width=256, num_layers=4, steps=4000, batch_size=512, lr=1e-3),
     likelihood=ComponentConfig(width=128, num_layers=3, steps=500, batch_size=128, lr=1e-3, warmup_steps=50),
     autoencoder=ComponentConfig(width=256, num_layers=2, steps=1500, batch_size=64, lr=1e-3),
-    distill_ode_steps=10,
+    observation_mean=ComponentConfig(width=256, num_layers=4, steps=8000, batch_size=512, lr=3e-3),
+    distill_ode_steps=25,
     distill_targets_per_row=2,
     likelihood_group=4,
     fourier_features=128,
-    fourier_scale=3.0,
+    fourier_scale=1.5,
+    observation_fourier_features=128,
+    observation_fourier_scale=0.5,
+    transition_held_boost=10.0,
 )
 
 PROFILES = {"paper": PAPER, "fast": FAST}

@@ -55,9 +55,10 @@ class DiffusionSampler(nn.Module):
         self.features = FourierFeatures(cond_dim, fourier, fourier_scale)
         self.denoiser = ConditionedMLP(self.features.out_dim + x_dim + time_dim, num_actions, x_dim, width, num_layers)
 
-    def fit_normalizers(self, c: torch.Tensor, x: torch.Tensor) -> None:
+    def fit_normalizers(self, c: torch.Tensor, x: torch.Tensor, robust_x: bool = False) -> None:
+        """Dataset statistics of c and x (of x robust ones where ``robust_x``, see ``Normalizer.fit``)."""
         self.cond_norm.fit(c)
-        self.x_norm.fit(x)
+        self.x_norm.fit(x, robust=robust_x)
 
     def v(self, c_n: torch.Tensor, a: torch.Tensor, x_tau: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         """v_theta on normalised inputs: ``[B, C], [B], [B, D], [B] -> [B, D]`` (float32 out)."""

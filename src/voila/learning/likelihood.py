@@ -39,7 +39,8 @@ class LikelihoodModel(nn.Module):
 
     ``l = MLP([s'_n; x_n; r; onehot(a)]) - sum_k q_k (nu + 1) / 2 * log(1 + r_k^2 / nu)`` with
     x = o (vectors) or z = E(s', a, o) (images), the residual ``r = (x - mu(s', a)) / sigma_r``
-    against the observation sampler's noise-free output ``mu = f_Z(s', a, omega_Z = 0)``,
+    against the observation sampler's noise-free output ``mu = f_Z(s', a, omega_Z = 0)`` (plus the
+    observation mean the sampler is centred on, ``regression.py``),
     sigma_r its robust (MAD) spread on the training data, q > 0 learned (initially 1), nu = 4.
     The residual is a preconditioning: a Student-t around f_Z's output is representable
     exactly from the first step, so InfoNCE only learns corrections and l is as sharp as the
@@ -66,14 +67,17 @@ class LikelihoodModel(nn.Module):
         self.quad = nn.Parameter(torch.full((obs_dim,), math.log(math.e - 1) if residual else 0.0), requires_grad=residual)
         self.autoencoder = [autoencoder]  # lists: references kept out of this module's state_dict
         self.f_Z = [None]
+        self.mean = [None]
 
     @property
     def image(self) -> bool:
         return self.autoencoder[0] is not None
 
-    def set_observation_sampler(self, f_z) -> None:
-        """The (frozen) distilled observation sampler whose output mu the residual is taken against."""
+    def set_observation_sampler(self, f_z, mean=None) -> None:
+        """The (frozen) distilled observation sampler whose output mu the residual is taken against,
+        and the observation mean it is centred on (``regression.MeanRegressor``; None: none)."""
         self.f_Z = [f_z]
+        self.mean = [mean]
 
     @torch.no_grad()
     def fit_residual_scale(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor, chunk: int = 8192) -> None:
@@ -84,13 +88,16 @@ class LikelihoodModel(nn.Module):
         self.resid_std.copy_(mad.clamp_min(1e-6 * self.obs_norm.std.max()))
 
     def mu(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """f_Z(s', a, 0) in raw units: ``[B, S], [B] -> [B, X]`` float32 (no gradient)."""
-        f = self.f_Z[0]
+        """The observation sampler's output at omega_Z = 0 in raw units (``f_Z(s', a, 0)``, plus
+        the observation mean where the sampler is centred on one): ``[B, S], [B] -> [B, X]``
+        float32 (no gradient)."""
+        f, mean = self.f_Z[0], self.mean[0]
         if f is None:
             raise RuntimeError("the residual likelihood needs its observation sampler: call set_observation_sampler(f_Z)")
         with torch.no_grad():
             zero = torch.zeros(s.shape[0], self.obs_dim, device=s.device)
-            return f.x_norm.inverse(f.forward_normalized(f.cond_norm(s.to(torch.float32)), a, zero))
+            out = f.x_norm.inverse(f.forward_normalized(f.cond_norm(s.to(torch.float32)), a, zero))
+            return out if mean is None else out + mean(s, a)
 
     def _weights(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         w = self.net.inp.weight

@@ -31,11 +31,18 @@ class Normalizer(nn.Module):
         self.register_buffer("std", torch.ones(dim))
 
     @torch.no_grad()
-    def fit(self, x: torch.Tensor) -> Normalizer:
-        """Set mean and std from data ``[N, D]`` (float32 statistics)."""
+    def fit(self, x: torch.Tensor, robust: bool = False) -> Normalizer:
+        """Set mean and std from data ``[N, D]`` (float32 statistics); ``robust``: the median and
+        1.4826 x the median absolute deviation instead (the std of the data's Gaussian core, which
+        a few large values do not inflate)."""
         x = x.reshape(x.shape[0], -1).to(torch.float32)
-        self.mean.copy_(x.mean(0))
-        std = x.std(0)
+        if robust:
+            median = x.median(0).values
+            self.mean.copy_(median)
+            std = 1.4826 * (x - median).abs().median(0).values
+        else:
+            self.mean.copy_(x.mean(0))
+            std = x.std(0)
         varies = (std > 1e-8) & (x.amax(0) > x.amin(0))
         self.std.copy_(torch.where(varies, std, torch.ones_like(std)))
         return self

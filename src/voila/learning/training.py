@@ -1,7 +1,8 @@
 """``voila train``: every component of the learned world model, in order, resumable.
 
 Order: transition diffusion (v_T) -> ODE targets -> f_T; [image problems: autoencoder E, D,
-frozen]; observation diffusion (v_Z, on o or z) -> ODE targets -> f_Z; likelihood l.
+frozen]; [observation mean mu, frozen]; observation diffusion (v_Z, on o or z, minus mu where
+there is one) -> ODE targets -> f_Z; likelihood l.
 A finished component is skipped on a rerun; an interrupted one resumes from its last
 checkpoint (see ``trainer.py``); ODE targets are cached in ``checkpoints/``. Training runs on one
 device (CPU or CUDA): the data, the modules, every batch and every noise draw live there.
@@ -67,19 +68,43 @@ def model_meta(data: Dataset, cfg: TrainConfig, data_dir: str | None) -> dict:
     meta["parameterisation"] = {
         "transition": "s' = s + f_T(s, a, omega_T) on the non-static dims; static copied, angles wrapped, "
                       "categorical rounded",
-        "observation": "o = D(s', a, f_Z(s', a, omega_Z))" if is_image(meta) else "o = f_Z(s', a, omega_Z)"}
+        "observation": ("o = D(s', a, {})" if is_image(meta) else "o = {}").format(
+            "mu(s', a) + f_Z(s', a, omega_Z)" if cfg.observation_mean is not None else "f_Z(s', a, omega_Z)")}
     return meta
+
+
+def held_rows(delta: torch.Tensor, a: torch.Tensor, num_actions: int) -> torch.Tensor:
+    """Rows where a wall (or anything) held the state: ``delta [N, X]`` is zero while the action
+    moves the state in most of its rows (so STAY's rows are not held ones): ``-> [N]`` bool."""
+    still = (delta == 0).all(dim=1)
+    still_share = torch.zeros(num_actions, device=a.device).index_add_(0, a, still.float())
+    still_share /= torch.bincount(a, minlength=num_actions).clamp_min(1)
+    return still & (still_share[a] < 0.5)
+
+
+def boosted_rows(rare: torch.Tensor, boost: float) -> torch.Tensor:
+    """Row indices in which each ``rare [N]`` row appears ``round(boost)`` times and every other
+    row once (so a uniform draw over them draws rare rows ``boost`` times as often): ``-> [N']``."""
+    every = torch.arange(rare.numel(), device=rare.device)
+    extra = int(round(boost)) - 1
+    if extra < 0:
+        raise ValueError(f"transition_held_boost must be >= 1, got {boost}")
+    return torch.cat([every, every[rare].repeat(extra)]) if extra else every
 
 
 def _distill_targets(directory: Path, name: str, teacher, c, a, cfg: TrainConfig, seed: int):
     """ODE targets ``(c_rep, a_rep, omega, x_hat_n)`` on c's device, cached in
-    ``checkpoints/NAME.targets.safetensors``."""
+    ``checkpoints/NAME.targets.safetensors`` and reused only for the same teacher weights (their
+    sha256), ODE steps and rows."""
     path = directory / "checkpoints" / f"{name}.targets.safetensors"
     k = cfg.distill_targets_per_row
     c_rep, a_rep = c.repeat(k, 1), a.repeat(k)
+    teacher_name = name.replace("_distilled", "_diffusion")
+    teacher_sha = read_json(directory / f"{teacher_name}.json").get("sha256")
     if path.is_file():
         t, info = read_tensors(path, device=c.device)
-        if info.get("ode_steps") == cfg.distill_ode_steps and t["omega"].shape[0] == c_rep.shape[0]:
+        if (info.get("ode_steps") == cfg.distill_ode_steps and t["omega"].shape[0] == c_rep.shape[0]
+                and info.get("teacher_sha256") == teacher_sha):
             return c_rep, a_rep, t["omega"], t["x_hat"], float(info["time_s"])
     t0 = time.perf_counter()
     g = torch.Generator(device=c.device).manual_seed(seed + 17)
@@ -88,7 +113,8 @@ def _distill_targets(directory: Path, name: str, teacher, c, a, cfg: TrainConfig
         omega, x_hat = ode_targets(teacher.eval(), c_rep, a_rep, cfg.distill_ode_steps, g,
                                    cfg.distill_target_batch, progress=bar)
     elapsed = time.perf_counter() - t0
-    write_tensors(path, {"omega": omega, "x_hat": x_hat}, {"ode_steps": cfg.distill_ode_steps, "time_s": elapsed})
+    write_tensors(path, {"omega": omega, "x_hat": x_hat},
+                  {"ode_steps": cfg.distill_ode_steps, "time_s": elapsed, "teacher_sha256": teacher_sha})
     return c_rep, a_rep, omega, x_hat, elapsed
 
 
@@ -152,9 +178,10 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
     td = comps["transition_diffusion"]
     if not component_done(directory, "transition_diffusion"):
         td.fit_normalizers(s, delta)
-    run("transition_diffusion", td, lambda i, g: td.loss(s[i], a[i], delta[i], g), N, cfg.transition_diffusion,
-        heldout=with_heldout(lambda g: td.loss(hs, ha, hdelta, g)))
-    _distill(directory, "transition_distilled", td, comps["transition_distilled"], s, a, cfg, run)
+    rows = boosted_rows(held_rows(delta, a, data.num_actions), cfg.transition_held_boost)  # [N'] into the rows
+    run("transition_diffusion", td, lambda i, g: td.loss(s[rows[i]], a[rows[i]], delta[rows[i]], g), rows.numel(),
+        cfg.transition_diffusion, heldout=with_heldout(lambda g: td.loss(hs, ha, hdelta, g)))
+    _distill(directory, "transition_distilled", td, comps["transition_distilled"], s[rows], a[rows], cfg, run)
 
     # --- observations: x = o (flattened) or z = E(s', a, o), condition c = s' -------------
     if is_image(meta):
@@ -173,11 +200,22 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
         x_obs = train.observations.reshape(N, -1).to(device, torch.float32)
         hx_obs = held.observations[:H].reshape(H, -1).to(device, torch.float32)
         lik_obs, hlik_obs = x_obs, hx_obs
+    x_target, hx_target = x_obs, hx_obs  # what v_Z and f_Z model: x, or x - mu(s', a)
+    if "observation_mean" in comps:
+        mean = comps["observation_mean"]
+        if not component_done(directory, "observation_mean"):
+            mean.fit_normalizers(s2, x_obs)
+        run("observation_mean", mean, lambda i, g: mean.loss(s2[i], a[i], x_obs[i]), N, cfg.observation_mean,
+            heldout=with_heldout(lambda g: mean.loss(hs2, ha, hx_obs)))
+        mean.requires_grad_(False).eval()
+        x_target = x_obs - mean.in_chunks(s2, a)
+        hx_target = hx_obs - mean.in_chunks(hs2, ha) if H else hx_obs
     od = comps["observation_diffusion"]
     if not component_done(directory, "observation_diffusion"):
-        od.fit_normalizers(s2, x_obs)
-    run("observation_diffusion", od, lambda i, g: od.loss(s2[i], a[i], x_obs[i], g), N, cfg.observation_diffusion,
-        heldout=with_heldout(lambda g: od.loss(hs2, ha, hx_obs, g)))
+        # a residual is the noise plus mu's rare large misses (next to walls): scaled by its core's spread
+        od.fit_normalizers(s2, x_target, robust_x="observation_mean" in comps)
+    run("observation_diffusion", od, lambda i, g: od.loss(s2[i], a[i], x_target[i], g), N, cfg.observation_diffusion,
+        heldout=with_heldout(lambda g: od.loss(hs2, ha, hx_target, g)))
     _distill(directory, "observation_distilled", od, comps["observation_distilled"], s2, a, cfg, run)
 
     # --- likelihood l(s', a, o): InfoNCE over B x B pairs ----------------------------------

@@ -35,6 +35,7 @@ from voila.learning.diffusion import DiffusionSampler
 from voila.learning.distill import DistilledSampler
 from voila.learning.io import CorruptFileError, read_json
 from voila.learning.likelihood import LikelihoodModel
+from voila.learning.regression import MeanRegressor
 from voila.learning.trainer import component_done, load_component
 from voila.pomdp import WorldModel, check_actions, check_observations, check_states
 from voila.problems import STATE_KINDS
@@ -146,12 +147,27 @@ def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
     if image:
         ae = ConvObservationAutoencoder(obs_shape, S, A, cfg.latent_dim, ac.width, ac.num_layers)
         c["autoencoder"] = ae
+    obs_fourier = cfg.fourier_features if cfg.observation_fourier_features is None else cfg.observation_fourier_features
+    obs_scale = cfg.fourier_scale if cfg.observation_fourier_scale is None else cfg.observation_fourier_scale
+    ff = {"fourier": obs_fourier, "fourier_scale": obs_scale}
+    if cfg.observation_mean is not None:
+        mc = cfg.observation_mean
+        c["observation_mean"] = MeanRegressor(S, x_o, A, mc.width, mc.num_layers, **ff)
     c["observation_diffusion"] = DiffusionSampler(S, x_o, A, od.width, od.num_layers, cfg.time_dim, **ff)
     c["observation_distilled"] = DistilledSampler(S, x_o, A, of.width, of.num_layers, **ff)
     c["likelihood"] = LikelihoodModel(S, x_o, A, lc.width, lc.num_layers, autoencoder=ae,
                                       residual=cfg.likelihood_residual)
-    c["likelihood"].set_observation_sampler(c["observation_distilled"])
+    c["likelihood"].set_observation_sampler(c["observation_distilled"], c.get("observation_mean"))
     return c
+
+
+def planning_components(meta: dict) -> tuple[str, ...]:
+    """The components planning loads (``load_world_model(..., diffusion=False)``) of a model
+    described by ``meta`` (``model.json``): all but the diffusion teachers."""
+    from voila.learning.config import TrainConfig
+
+    return tuple(n for n in build_components(meta, TrainConfig.from_dict(meta["train_config"]))
+                 if not n.endswith("_diffusion"))
 
 
 def _cast_nets(components: dict[str, nn.Module], dtype: torch.dtype) -> None:
@@ -201,6 +217,7 @@ class LearnedWorldModel(WorldModel):
         self.f_T = components["transition_distilled"]
         self.f_Z = components["observation_distilled"]
         self.l = components["likelihood"]
+        self.observation_mean = components.get("observation_mean")
         self.autoencoder = components.get("autoencoder")
 
     def with_sampler(self, sampler: str, ode_steps: int | None = None) -> LearnedWorldModel:
@@ -248,7 +265,12 @@ class LearnedWorldModel(WorldModel):
                                    generator: torch.Generator | None = None) -> torch.Tensor:
         """f_Z's output in raw units: ``[B, S], [B] -> [B, D_o]`` (o flattened, or the image latent z)."""
         omega = self._noise(next_states.shape[0], self.f_Z.x_dim, generator)
-        return self.f_Z.x_norm.inverse(self._sample("observation", next_states, actions, omega))
+        x = self.f_Z.x_norm.inverse(self._sample("observation", next_states, actions, omega))
+        if self.observation_mean is not None:  # o = mu(s', a) + f_Z(s', a, omega_Z)
+            with torch.inference_mode():
+                mu = self._in_chunks(self.observation_mean, self.observation_mean.net.width, next_states, actions)
+            x = x + mu
+        return x
 
     def sample_observations(self, next_states: torch.Tensor, actions: torch.Tensor,
                             generator: torch.Generator | None = None) -> torch.Tensor:
@@ -358,7 +380,8 @@ def load_world_model(directory: str | Path, device: str | torch.device = "cpu", 
     components = {n: components[n].to(device).eval().requires_grad_(False) for n in wanted}
     if "likelihood" in components:
         components["likelihood"].autoencoder = [components.get("autoencoder")]
-        components["likelihood"].set_observation_sampler(components["observation_distilled"])
+        components["likelihood"].set_observation_sampler(components["observation_distilled"],
+                                                          components.get("observation_mean"))
     if dtype != torch.float32:
         _cast_nets(components, dtype)
     return LearnedWorldModel(components, meta, device, dtype, sampler=sampler, ode_steps=ode_steps)

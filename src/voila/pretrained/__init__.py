@@ -3,7 +3,8 @@
 By convention the directory of problem ``NAME`` is ``voila/pretrained/NAME/``. It holds what
 planning needs of a ``voila train`` model directory (``model.json`` and, per component used by
 :func:`voila.load_world_model` with ``diffusion=False``, ``NAME.safetensors`` + ``NAME.json``:
-``transition_distilled``, ``observation_distilled``, ``likelihood``, each ``NAME.json`` with its
+``transition_distilled``, ``observation_distilled``, ``likelihood`` and, where the model has them,
+``observation_mean`` and ``autoencoder``: ``learning.world_model.planning_components``), each ``NAME.json`` with its
 weights' sha256, as ``voila train`` writes it), without the diffusion teachers, checkpoints or
 loss logs, and a ``MANIFEST.json``:
 
@@ -31,9 +32,8 @@ ROOT = Path(__file__).resolve().parent  # voila/pretrained/: one subdirectory pe
 MANIFEST = "MANIFEST.json"
 MANIFEST_FORMAT = "voila-pretrained-model"
 MANIFEST_VERSION = 1
-PLANNING_COMPONENTS = ("transition_distilled", "observation_distilled", "likelihood")  # what planning loads
 
-__all__ = ["MANIFEST", "PLANNING_COMPONENTS", "ROOT", "PretrainedModelError", "available", "fingerprint",
+__all__ = ["MANIFEST", "ROOT", "PretrainedModelError", "available", "fingerprint",
            "load_pretrained", "pretrained_dir", "read_manifest", "reproduce_commands", "ship", "verify"]
 
 
@@ -142,7 +142,7 @@ def ship(model_dir: str | Path, reproduce: list[str], root: str | Path = ROOT, d
     that made the model), the dataset header and the training summary. ``dataset_dir``
     replaces model.json's absolute dataset path (e.g. the collect command's ``--out``).
     Replaces an existing directory of that problem; returns it."""
-    from voila.learning.world_model import load_world_model
+    from voila.learning.world_model import load_world_model, planning_components
 
     model_dir = Path(model_dir)
     meta = load_world_model(model_dir).meta  # the components checked against their sha256: nothing damaged is shipped
@@ -153,7 +153,7 @@ def ship(model_dir: str | Path, reproduce: list[str], root: str | Path = ROOT, d
     staging.mkdir(parents=True)
     write_json(staging / "model.json", {**meta, "dataset_dir": dataset_dir if dataset_dir is not None
                                         else meta.get("dataset_dir")})
-    for name in PLANNING_COMPONENTS:
+    for name in planning_components(meta):
         for suffix in (".safetensors", ".json"):
             source = model_dir / f"{name}{suffix}"
             shutil.copyfile(source, staging / source.name)

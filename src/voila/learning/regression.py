@@ -1,0 +1,59 @@
+"""The observation mean mu(s', a): a regression net that the observation samplers are centred on.
+
+Observations are a signal of the state plus a small noise (FloorPositioning: distances of
+0-2 m with a noise sd of 0.01 m). Normalised by the data's spread, that noise is 0.02-0.03 units,
+and a diffusion model (and its one-step student) asked to produce the signal and the noise at
+once resolves neither: measured on FloorPositioning's 50K random-policy rows (fast sizes), its
+mean was 0.8-1.0 cm off and its noise sd 0.005-0.008 instead of 0.01. With mu in front, the
+samplers model the residual ``x - mu(s', a)``, normalised by the residual's own spread, where
+the noise is of unit scale: ``o = mu(s', a) + f_Z(s', a, omega_Z)`` (``x`` is o, or the
+latent z of an image). mu is fitted by least squares (``loss``), before the observation
+diffusion model, and frozen.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from voila.learning.nets import ConditionedMLP, FourierFeatures, Normalizer
+
+
+class MeanRegressor(nn.Module):
+    """``mu(c, a)``: raw ``c [B, C]``, ``a [B]`` -> raw ``x [B, D]`` (float32), an MLP of
+    ``num_layers`` x ``width`` over ``[phi(c_norm); onehot(a)]`` (phi optional Fourier features)."""
+
+    def __init__(self, cond_dim: int, x_dim: int, num_actions: int, width: int, num_layers: int,
+                 fourier: int = 0, fourier_scale: float = 1.0):
+        super().__init__()
+        self.cond_dim, self.x_dim, self.num_actions = cond_dim, x_dim, num_actions
+        self.cond_norm = Normalizer(cond_dim)
+        self.x_norm = Normalizer(x_dim)
+        self.features = FourierFeatures(cond_dim, fourier, fourier_scale, seed=2)
+        self.net = ConditionedMLP(self.features.out_dim, num_actions, x_dim, width, num_layers)
+
+    def fit_normalizers(self, c: torch.Tensor, x: torch.Tensor) -> None:
+        self.cond_norm.fit(c)
+        self.x_norm.fit(x)
+
+    def forward_normalized(self, c: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """mu in normalised x units: raw ``c [B, C]``, ``a [B]`` -> ``[B, D]`` float32."""
+        h = self.features(self.cond_norm(c.to(torch.float32))).to(self.net.inp.weight.dtype)
+        return self.net(h, a).to(torch.float32)
+
+    def forward(self, c: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return self.x_norm.inverse(self.forward_normalized(c, a))
+
+    def loss(self, c: torch.Tensor, a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """Mean squared error in normalised units, ``mean ||mu_n(c, a) - x_n||^2`` per dimension."""
+        return ((self.forward_normalized(c, a) - self.x_norm(x.to(torch.float32))) ** 2).mean()
+
+    @torch.no_grad()
+    def in_chunks(self, c: torch.Tensor, a: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
+        """``forward`` over row chunks, without gradients: ``[N, C], [N] -> [N, D]``."""
+        return torch.cat([self(c[i:i + chunk], a[i:i + chunk]) for i in range(0, c.shape[0], chunk)])
+
+    def config(self) -> dict:
+        return {"cond_dim": self.cond_dim, "x_dim": self.x_dim, "num_actions": self.num_actions,
+                "width": self.net.width, "num_layers": self.net.num_layers,
+                "fourier": self.features.num, "fourier_scale": self.features.scale}

@@ -24,7 +24,8 @@ from voila.problems import Problem
 LOSS_CAPTIONS = {
     "transition_diffusion": "v_T, the transition denoiser: v-prediction MSE on normalised s' - s (1: predicting 0)",
     "transition_distilled": "f_T, one-step transitions: MSE to the teacher's ODE sample from the same noise",
-    "observation_diffusion": "v_Z, the observation denoiser: v-prediction MSE on normalised o (or z; 1: predicting 0)",
+    "observation_mean": "mu, the observation mean: MSE on normalised o (or z; 1: predicting the data's mean)",
+    "observation_diffusion": "v_Z, the observation denoiser: v-prediction MSE on normalised o - mu (or o, z; 1: predicting 0)",
     "observation_distilled": "f_Z, one-step observations: MSE to the teacher's ODE sample from the same noise",
     "likelihood": "l, the likelihood: InfoNCE cross-entropy of each true (s', o) pair among the batch's B (chance: log B)",
     "autoencoder": "E and D, the image autoencoder: mean squared pixel error (pixels in [0, 1])",

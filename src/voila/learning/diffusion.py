@@ -24,9 +24,8 @@ from __future__ import annotations
 import math
 
 import torch
-from torch import nn
 
-from voila.learning.nets import ConditionedMLP, FourierFeatures, Normalizer, sinusoidal_embedding
+from voila.learning.nets import ConditionalModel, ConditionedMLP, sinusoidal_embedding
 
 COSINE_S = 0.008
 
@@ -37,7 +36,7 @@ def alpha_sigma(tau: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.cos(phi), torch.sin(phi)
 
 
-class DiffusionSampler(nn.Module):
+class DiffusionSampler(ConditionalModel):
     """A conditional diffusion model of ``x [D]`` given ``(c [C], a)``, with its normalisers.
 
     Inputs and outputs of the public methods are in raw (dataset) units, float32:
@@ -48,17 +47,9 @@ class DiffusionSampler(nn.Module):
 
     def __init__(self, cond_dim: int, x_dim: int, num_actions: int, width: int, num_layers: int, time_dim: int = 32,
                  fourier: int = 0, fourier_scale: float = 1.0):
-        super().__init__()
-        self.cond_dim, self.x_dim, self.num_actions, self.time_dim = cond_dim, x_dim, num_actions, time_dim
-        self.cond_norm = Normalizer(cond_dim)
-        self.x_norm = Normalizer(x_dim)
-        self.features = FourierFeatures(cond_dim, fourier, fourier_scale)
+        super().__init__(cond_dim, x_dim, num_actions, fourier, fourier_scale)
+        self.time_dim = time_dim
         self.denoiser = ConditionedMLP(self.features.out_dim + x_dim + time_dim, num_actions, x_dim, width, num_layers)
-
-    def fit_normalizers(self, c: torch.Tensor, x: torch.Tensor, robust_x: bool = False) -> None:
-        """Dataset statistics of c and x (of x robust ones where ``robust_x``, see ``Normalizer.fit``)."""
-        self.cond_norm.fit(c)
-        self.x_norm.fit(x, robust=robust_x)
 
     def v(self, c_n: torch.Tensor, a: torch.Tensor, x_tau: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         """v_theta on normalised inputs: ``[B, C], [B], [B, D], [B] -> [B, D]`` (float32 out)."""
@@ -101,7 +92,4 @@ class DiffusionSampler(nn.Module):
         return self.x_norm.inverse(x0)
 
     def config(self) -> dict:
-        d = self.denoiser
-        return {"cond_dim": self.cond_dim, "x_dim": self.x_dim, "num_actions": self.num_actions,
-                "width": d.width, "num_layers": d.num_layers, "time_dim": self.time_dim,
-                "fourier": self.features.num, "fourier_scale": self.features.scale}
+        return {**self._config(self.denoiser), "time_dim": self.time_dim}

@@ -10,13 +10,12 @@ in large batches (:func:`ode_targets`) and fitted with
 from __future__ import annotations
 
 import torch
-from torch import nn
 
 from voila.learning.diffusion import DiffusionSampler
-from voila.learning.nets import ConditionedMLP, FourierFeatures, Normalizer
+from voila.learning.nets import ConditionalModel, ConditionedMLP
 
 
-class DistilledSampler(nn.Module):
+class DistilledSampler(ConditionalModel):
     """The one-step generator f(c, a, omega): raw ``c [B, C]``, ``a [B]``, ``omega [B, D]`` -> ``x [B, D]``.
 
     It keeps the teacher's normalisers, so its net maps ``[c_norm; omega; onehot(a)]`` to the
@@ -25,11 +24,7 @@ class DistilledSampler(nn.Module):
 
     def __init__(self, cond_dim: int, x_dim: int, num_actions: int, width: int, num_layers: int,
                  fourier: int = 0, fourier_scale: float = 1.0):
-        super().__init__()
-        self.cond_dim, self.x_dim, self.num_actions = cond_dim, x_dim, num_actions
-        self.cond_norm = Normalizer(cond_dim)
-        self.x_norm = Normalizer(x_dim)
-        self.features = FourierFeatures(cond_dim, fourier, fourier_scale, seed=1)
+        super().__init__(cond_dim, x_dim, num_actions, fourier, fourier_scale, feature_seed=1)
         self.net = ConditionedMLP(self.features.out_dim + x_dim, num_actions, x_dim, width, num_layers)
 
     def copy_normalizers(self, teacher: DiffusionSampler) -> None:
@@ -44,9 +39,7 @@ class DistilledSampler(nn.Module):
         return self.x_norm.inverse(self.forward_normalized(self.cond_norm(c.to(torch.float32)), a, omega))
 
     def config(self) -> dict:
-        return {"cond_dim": self.cond_dim, "x_dim": self.x_dim, "num_actions": self.num_actions,
-                "width": self.net.width, "num_layers": self.net.num_layers,
-                "fourier": self.features.num, "fourier_scale": self.features.scale}
+        return self._config(self.net)
 
 
 @torch.inference_mode()

@@ -135,3 +135,27 @@ class ConditionedMLP(nn.Module):
 
     def forward(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         return self.rest(self.first(x, a))
+
+
+class ConditionalModel(nn.Module):
+    """What every model of ``x [D]`` given ``(c [C], a)`` holds: the sizes, the normalisers of c and
+    x (dataset statistics, saved with the weights) and the Fourier features of the normalised c.
+    Subclasses add their network."""
+
+    def __init__(self, cond_dim: int, x_dim: int, num_actions: int, fourier: int = 0, fourier_scale: float = 1.0,
+                 feature_seed: int = 0):
+        super().__init__()
+        self.cond_dim, self.x_dim, self.num_actions = cond_dim, x_dim, num_actions
+        self.cond_norm = Normalizer(cond_dim)
+        self.x_norm = Normalizer(x_dim)
+        self.features = FourierFeatures(cond_dim, fourier, fourier_scale, seed=feature_seed)
+
+    def fit_normalizers(self, c: torch.Tensor, x: torch.Tensor, robust_x: bool = False) -> None:
+        """Dataset statistics of c and x (of x robust ones where ``robust_x``, see ``Normalizer.fit``)."""
+        self.cond_norm.fit(c)
+        self.x_norm.fit(x, robust=robust_x)
+
+    def _config(self, mlp: ConditionedMLP) -> dict:
+        return {"cond_dim": self.cond_dim, "x_dim": self.x_dim, "num_actions": self.num_actions,
+                "width": mlp.width, "num_layers": mlp.num_layers,
+                "fourier": self.features.num, "fourier_scale": self.features.scale}

@@ -14,27 +14,18 @@ diffusion model, and frozen.
 from __future__ import annotations
 
 import torch
-from torch import nn
 
-from voila.learning.nets import ConditionedMLP, FourierFeatures, Normalizer
+from voila.learning.nets import ConditionalModel, ConditionedMLP
 
 
-class MeanRegressor(nn.Module):
+class MeanRegressor(ConditionalModel):
     """``mu(c, a)``: raw ``c [B, C]``, ``a [B]`` -> raw ``x [B, D]`` (float32), an MLP of
     ``num_layers`` x ``width`` over ``[phi(c_norm); onehot(a)]`` (phi optional Fourier features)."""
 
     def __init__(self, cond_dim: int, x_dim: int, num_actions: int, width: int, num_layers: int,
                  fourier: int = 0, fourier_scale: float = 1.0):
-        super().__init__()
-        self.cond_dim, self.x_dim, self.num_actions = cond_dim, x_dim, num_actions
-        self.cond_norm = Normalizer(cond_dim)
-        self.x_norm = Normalizer(x_dim)
-        self.features = FourierFeatures(cond_dim, fourier, fourier_scale, seed=2)
+        super().__init__(cond_dim, x_dim, num_actions, fourier, fourier_scale, feature_seed=2)
         self.net = ConditionedMLP(self.features.out_dim, num_actions, x_dim, width, num_layers)
-
-    def fit_normalizers(self, c: torch.Tensor, x: torch.Tensor) -> None:
-        self.cond_norm.fit(c)
-        self.x_norm.fit(x)
 
     def forward_normalized(self, c: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """mu in normalised x units: raw ``c [B, C]``, ``a [B]`` -> ``[B, D]`` float32."""
@@ -54,6 +45,4 @@ class MeanRegressor(nn.Module):
         return torch.cat([self(c[i:i + chunk], a[i:i + chunk]) for i in range(0, c.shape[0], chunk)])
 
     def config(self) -> dict:
-        return {"cond_dim": self.cond_dim, "x_dim": self.x_dim, "num_actions": self.num_actions,
-                "width": self.net.width, "num_layers": self.net.num_layers,
-                "fourier": self.features.num, "fourier_scale": self.features.scale}
+        return self._config(self.net)

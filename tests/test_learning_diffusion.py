@@ -204,3 +204,16 @@ def test_a_robust_normaliser_scales_by_the_core_not_the_outliers():
     robust, plain = Normalizer(2).fit(x, robust=True), Normalizer(2).fit(x)
     assert abs(float(robust.std[0]) / 0.01 - 1) < 0.1 and float(plain.std[0]) > 100 * 0.01
     assert abs(float(robust.std[1]) / 2.0 - 1) < 0.05 and abs(float(robust.mean[0])) < 0.002
+
+
+def test_turning_on_a_component_a_profile_leaves_out_needs_its_whole_config():
+    from voila.learning.config import FAST
+
+    off = FAST.override({"observation_mean": None})
+    assert off.observation_mean is None
+    with pytest.raises(ValueError, match=r"'observation_mean' is off in this profile: to turn it on give all of"):
+        off.override({"observation_mean": {"steps": 10}})
+    on = off.override({"observation_mean": {"width": 8, "num_layers": 1, "steps": 3, "batch_size": 4, "lr": 1e-3}})
+    assert (on.observation_mean.width, on.observation_mean.warmup_steps) == (8, 200)
+    with pytest.raises(ValueError, match="unknown training option 'nope'"):
+        FAST.override({"nope": 1})

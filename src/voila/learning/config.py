@@ -45,6 +45,10 @@ class ComponentConfig:
     amp: bool = False  # bfloat16 autocast on the training device (AMX on recent Intel CPUs); weights stay float32
 
 
+COMPONENT_FIELDS = ("transition_diffusion", "transition_distilled", "observation_diffusion", "observation_distilled",
+                    "likelihood", "autoencoder", "observation_mean")  # the TrainConfig fields that are ComponentConfigs
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything ``voila train`` does; saved as ``config.json`` beside the weights."""
@@ -82,8 +86,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
         d = dict(d)
-        for k in ("transition_diffusion", "transition_distilled", "observation_diffusion",
-                  "observation_distilled", "likelihood", "autoencoder", "observation_mean"):
+        for k in COMPONENT_FIELDS:
             if d.get(k) is not None:
                 d[k] = ComponentConfig(**d[k])
         return cls(**d)
@@ -103,6 +106,14 @@ class TrainConfig:
                 if unknown:
                     raise ValueError(f"unknown option(s) {sorted(unknown)} of {k!r}; known: {', '.join(sorted(d[k]))}")
                 d[k] = {**d[k], **v}
+            elif d[k] is None and k in COMPONENT_FIELDS and v is not None:  # a component the profile leaves out
+                fields = {f.name for f in dataclasses.fields(ComponentConfig)}
+                required = {f.name for f in dataclasses.fields(ComponentConfig)
+                            if f.default is dataclasses.MISSING}
+                if not isinstance(v, dict) or set(v) - fields or required - set(v):
+                    raise ValueError(f"{k!r} is off in this profile: to turn it on give all of {sorted(required)} "
+                                     f"(optional: {sorted(fields - required)}), got {v!r}")
+                d[k] = v
             else:
                 d[k] = v
         return TrainConfig.from_dict(d)

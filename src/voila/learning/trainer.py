@@ -127,7 +127,6 @@ def fit(
         start, elapsed_before = int(info["step"]), float(info["elapsed_s"])
         rows = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()] if log_path.exists() else []
         log_path.write_text("".join(json.dumps(r) + "\n" for r in rows if r["step"] <= start))
-        print(f"{name}: resuming from step {start} ({elapsed_before:.1f} s so far)")
     elif log_path.exists():
         log_path.unlink()
 
@@ -143,6 +142,8 @@ def fit(
     last_ckpt = t0
     running = None
     bar = tqdm(total=cfg.steps, initial=start, desc=name, dynamic_ncols=True, mininterval=1.0)
+    if start:  # said once the bar exists: a Ctrl-C right after it then never lands inside tqdm's constructor
+        print(f"{name}: resuming from step {start} ({elapsed_before:.1f} s so far)", flush=True)
     with log_path.open("a") as log:
         for step in range(start, cfg.steps):
             g.manual_seed(seed * 1_000_003 + step)

@@ -2,11 +2,12 @@ import json
 
 import pytest
 
-from voila.experiments.pipeline import ExperimentConfig, run_experiment
+from voila.experiments.pipeline import ExperimentConfig, run_experiment, split_episodes
 
 TINY = json.dumps({name: {"width": 32, "num_layers": 2, "steps": 40, "batch_size": 64, "warmup_steps": 5}
                    for name in ["transition_diffusion", "transition_distilled", "observation_mean",
-                                "observation_diffusion", "observation_distilled", "likelihood"]})
+                                "observation_diffusion", "observation_distilled", "likelihood"]}
+                  | {"distill_ode_steps": 3, "distill_targets_per_row": 1})
 
 
 @pytest.mark.filterwarnings("ignore")
@@ -89,3 +90,15 @@ def test_demo_on_the_shipped_model_writes_its_table_figure_and_how_to_train(tmp_
     assert "shipped learned model" in (tmp_path / "results.md").read_text() and "paper VOiLA" in out
     assert (tmp_path / "belief_evolution.png").stat().st_size > 10_000
     assert "voila demo --train" in out and "voila collect floor-positioning" in out and "voila train" in out
+
+
+def test_episodes_per_split_default_to_the_split_s_own_count():
+    import toy_problem as toy
+
+    from voila.problems import register
+
+    register(toy.SPEC, replace=True)
+    assert split_episodes(ExperimentConfig(problem=toy.NAME), "slippery") == 1  # declared by the split
+    assert split_episodes(ExperimentConfig(problem=toy.NAME), "default") == 100  # declares none
+    assert split_episodes(ExperimentConfig(problem=toy.NAME, episodes=20), "slippery") == 20  # a screen
+    assert split_episodes(ExperimentConfig(problem="legged-navigation"), "config3") == 50

@@ -3,7 +3,6 @@
 import pytest
 import torch
 
-from voila.learning.autoencoder import ConvObservationAutoencoder
 from voila.learning.config import ComponentConfig
 from voila.learning.likelihood import LikelihoodModel, grouped_batch, info_nce, neighbour_table
 from voila.learning.trainer import fit
@@ -40,20 +39,6 @@ def test_pair_logits_equal_rowwise_scores():
     L = m.pair_logits(s, a, o)
     rows = m(s.repeat_interleave(7, 0), a.repeat_interleave(7), o.repeat(7, 1)).reshape(7, 7)
     assert torch.allclose(L, rows, atol=1e-5)
-
-
-def test_pair_logits_equal_rowwise_scores_images():
-    torch.manual_seed(0)
-    ae = ConvObservationAutoencoder((1, 16, 16), 2, 3, latent_dim=8, width=32, num_layers=2).eval()
-    m = LikelihoodModel(2, 8, 3, width=32, num_layers=3, autoencoder=ae, residual=False)
-    s, a = torch.randn(5, 2), torch.randint(3, (5,))
-    o = torch.randint(0, 256, (5, 1, 16, 16), dtype=torch.uint8)
-    L = m.pair_logits(s, a, o)
-    rows = m(s.repeat_interleave(5, 0), a.repeat_interleave(5), o.repeat(5, 1, 1, 1)).reshape(5, 5)
-    assert torch.allclose(L, rows, atol=1e-4)
-    # one image expanded over many states (the filter's call) scores like the materialised copies
-    one = o[:1].expand(5, 1, 16, 16)
-    assert torch.allclose(m(s, a, one), m(s, a, one.contiguous()), atol=1e-5)
 
 
 def test_info_nce_directions():

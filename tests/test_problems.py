@@ -150,7 +150,8 @@ def test_a_learned_model_trained_briefly_loads_and_plans_one_step(spec, tmp_path
     tiny = {name: {"width": 32, "num_layers": 2, "steps": 30, "batch_size": 64, "warmup_steps": 5}
             for name in ("transition_diffusion", "transition_distilled", "observation_mean", "observation_diffusion",
                          "observation_distilled", "likelihood", "autoencoder")}
-    cfg = PROFILES["fast"].override({**tiny, "distill_target_batch": 4096})
+    cfg = PROFILES["fast"].override({**tiny, "distill_target_batch": 4096, "distill_ode_steps": 3,
+                                     "distill_targets_per_row": 1})
     train_world_model(data, tmp_path / "model", cfg)
     learned = load_world_model(tmp_path / "model")
     evaluation = voila.make(spec.name)
@@ -178,8 +179,9 @@ def test_voila_experiment_runs_the_toy_problem_end_to_end(tmp_path):
     from voila.cli import main
 
     tiny = json.dumps({name: {"width": 32, "num_layers": 2, "steps": 40, "batch_size": 64, "warmup_steps": 5}
-                       for name in ("transition_diffusion", "transition_distilled", "observation_diffusion",
-                                    "observation_distilled", "likelihood")})
+                       for name in ("transition_diffusion", "transition_distilled", "observation_mean",
+                                    "observation_diffusion", "observation_distilled", "likelihood")}
+                      | {"distill_ode_steps": 3, "distill_targets_per_row": 1})
     args = ["experiment", toy_problem.NAME, "--out", str(tmp_path), "--transitions", "800", "--episodes", "2",
             "--variant-episodes", "1", "--planning-time", "0.05", "--particles", "200", "--threads", "1",
             "--train-override", tiny]
@@ -187,7 +189,7 @@ def test_voila_experiment_runs_the_toy_problem_end_to_end(tmp_path):
     results = json.loads((tmp_path / "results.json").read_text())
     assert set(results["splits"]) == {"default", "slippery"}
     assert results["splits"]["default"]["learned"]["episodes"] == 2
-    assert results["splits"]["slippery"]["true_model"]["episodes"] == 1  # the split's own count
+    assert results["splits"]["slippery"]["true_model"]["episodes"] == 2  # --episodes over the split's own count
     assert results["variants"]["big reward"]["learned"]["episodes"] == 1
     log = (tmp_path / "eval_slippery_true.json.episodes.jsonl").read_text().splitlines()
     assert json.loads(log[0])["header"]["split"] == "slippery"

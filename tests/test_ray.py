@@ -176,8 +176,9 @@ def test_experiment_on_ray_gives_the_local_experiment_s_evaluations(cluster, tmp
     from voila.experiments.pipeline import ExperimentConfig, run_experiment
 
     tiny = json.dumps({name: {"width": 32, "num_layers": 2, "steps": 40, "batch_size": 64, "warmup_steps": 5}
-                       for name in ["transition_diffusion", "transition_distilled", "observation_diffusion",
-                                    "observation_distilled", "likelihood"]})
+                       for name in ["transition_diffusion", "transition_distilled", "observation_mean",
+                                    "observation_diffusion", "observation_distilled", "likelihood"]}
+                      | {"distill_ode_steps": 3, "distill_targets_per_row": 1})
     cfg = ExperimentConfig(transitions=2000, episodes=1, variant_episodes=1, num_particles=100, planner="greedy",
                            planning_time_s=0.01, train_override=tiny)  # greedy: seeded, and blind to the clock
     local = run_experiment(cfg, tmp_path / "local")

@@ -2,7 +2,9 @@
 
 ``ParticleBelief.update`` is literally predict, reweight, resample:
 1. predict: s'_i ~ T(s_i, a) with the world model's transition sampler (f_T when learned);
-2. reweight: log w_i <- log w_i + log Z(s'_i, a, o) / lambda (the learned l when learned);
+2. reweight: log w_i <- log w_i + log Z(s'_i, a, o) / lambda (the learned l when learned), o encoded
+   once into the model's latent x (``WorldModel.encode_observations``) and scored with
+   ``latent_log_likelihood``, as the planner scores its branches;
 3. resample (low-variance / systematic) when the effective sample size falls below
    ``resample_threshold * N``, then optionally roughen (Gordon et al. 1993): add Gaussian
    jitter of std ``roughening * E_j * N^(-1/S)`` to dimension j, E_j the particles' range in
@@ -167,8 +169,10 @@ class ParticleBelief:
         if tuple(observation.shape) == obs_shape:
             observation = observation[None]
         check_observations(observation, obs_shape, 1, "observation")
-        observations = observation.to(self.particles.device).expand(n, *obs_shape)
-        log_lik = world_model.log_likelihood(predicted, actions, observations).to(self.log_weights.dtype)
+        # encoded once (WorldModel.encode_observations), then scored against every particle
+        latent = world_model.encode_observations(observation.to(self.particles.device), actions[:1])
+        latents = latent.expand(n, *latent.shape[1:])
+        log_lik = world_model.latent_log_likelihood(predicted, actions, latents).to(self.log_weights.dtype)
         log_lik = torch.nan_to_num(log_lik, nan=-math.inf, posinf=torch.finfo(log_lik.dtype).max, neginf=-math.inf)
         max_log_likelihood = float(log_lik.max())
         finite = torch.isfinite(log_lik)

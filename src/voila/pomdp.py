@@ -87,7 +87,15 @@ class WorldModel(abc.ABC):
     """The POMDP's transition and observation model, T and Z, as batched samplers.
 
     Implementations: the simulators' true models (``voila.envs``) and the learned models
-    (``voila.learning``). Planners and filters only call the three methods below.
+    (``voila.learning``). A model implements the three abstract methods below.
+
+    Planners and filters work on *latent observations* x (the paper's z for images): the tree
+    stores and branches on ``sample_latents``, the filter encodes each real observation once
+    with ``encode_observations`` and weighs particles with ``latent_log_likelihood``, so both
+    score the same representation with the same function. By default x is o itself
+    (``latent_shape = obs_shape``); a model with a smaller latent space (the learned image
+    model: a 64-D z instead of a ``[3, 32, 32]`` image) overrides the four latent members,
+    keeping ``log_likelihood(s', a, o) == latent_log_likelihood(s', a, encode_observations(o, a))``.
     """
 
     state_dim: int
@@ -111,6 +119,30 @@ class WorldModel(abc.ABC):
         self, next_states: torch.Tensor, actions: torch.Tensor, observations: torch.Tensor
     ) -> torch.Tensor:
         """log Z(s', a, o) up to a constant: ``[B, S], [B], [B, *obs_shape] -> [B]``."""
+
+    @property
+    def latent_shape(self) -> tuple[int, ...]:
+        """The shape of one latent observation x (default: ``obs_shape``, x = o)."""
+        return tuple(self.obs_shape)
+
+    def encode_observations(self, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """x = E(a, o), independent of any hypothesised state: ``[B, *obs_shape], [B] ->
+        [B, *latent_shape]`` (default: o unchanged)."""
+        return observations
+
+    def sample_latents(
+        self, next_states: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """x ~ Z(s', a, .) in the latent space: ``[B, S], [B] -> [B, *latent_shape]`` (default:
+        ``sample_observations``)."""
+        return self.sample_observations(next_states, actions, generator=generator)
+
+    def latent_log_likelihood(
+        self, next_states: torch.Tensor, actions: torch.Tensor, latents: torch.Tensor
+    ) -> torch.Tensor:
+        """log Z(s', a, x) up to a constant: ``[B, S], [B], [B, *latent_shape] -> [B]`` (default:
+        ``log_likelihood``)."""
+        return self.log_likelihood(next_states, actions, latents)
 
 
 class Task(abc.ABC):

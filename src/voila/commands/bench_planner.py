@@ -35,6 +35,7 @@ from dataclasses import asdict, replace
 import torch
 
 from voila.planning.vopp import VOPP, VOPPConfig
+from voila.pomdp import WorldModel
 from voila.problems import DEFAULT_PROBLEM, load_reference, make
 
 
@@ -67,13 +68,17 @@ def _median_of(runs: list[dict], key: str) -> float:
     return statistics.median(r[key] for r in runs)
 
 
-class TimedWorldModel:
+class TimedWorldModel(WorldModel):
     """A world model that adds the wall-clock seconds of its calls to ``seconds`` (for the share of
     a plan spent in a learned model's networks)."""
 
-    def __init__(self, world_model):
+    def __init__(self, world_model: WorldModel):
         self.inner, self.seconds = world_model, 0.0
         self.state_dim, self.obs_shape, self.num_actions = world_model.state_dim, world_model.obs_shape, world_model.num_actions
+
+    @property
+    def latent_shape(self) -> tuple[int, ...]:
+        return self.inner.latent_shape
 
     def _timed(self, method, *args, **kwargs):
         start = time.perf_counter()
@@ -90,6 +95,15 @@ class TimedWorldModel:
 
     def log_likelihood(self, next_states, actions, observations):
         return self._timed(self.inner.log_likelihood, next_states, actions, observations)
+
+    def encode_observations(self, observations, actions):
+        return self._timed(self.inner.encode_observations, observations, actions)
+
+    def sample_latents(self, next_states, actions, generator=None):
+        return self._timed(self.inner.sample_latents, next_states, actions, generator=generator)
+
+    def latent_log_likelihood(self, next_states, actions, latents):
+        return self._timed(self.inner.latent_log_likelihood, next_states, actions, latents)
 
 
 def run_vopp(problem, config: VOPPConfig, budget_s: float, runs: int, seed: int, world_model=None) -> dict:

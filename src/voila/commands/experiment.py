@@ -12,7 +12,9 @@ def add_experiment_options(parser, defaults: ExperimentConfig) -> None:
     """Options of every command that runs the pipeline, with ``defaults``."""
     parser.add_argument("--profile", default=defaults.profile, choices=["paper", "fast"], help="training profile")
     parser.add_argument("--transitions", type=int, default=defaults.transitions, help="offline transitions")
-    parser.add_argument("--episodes", type=int, default=defaults.episodes, help="test runs per model")
+    parser.add_argument("--episodes", type=int, default=defaults.episodes,
+                        help="test runs per model in each evaluation split (default: the count the split "
+                             "declares, else 100)")
     parser.add_argument("--variant-episodes", type=int, default=defaults.variant_episodes,
                         help="test runs per model on the task variant (0 skips it)")
     parser.add_argument("--planning-time", dest="planning_time_s", type=float, default=defaults.planning_time_s,

@@ -39,7 +39,7 @@ class ExperimentConfig:
     profile: str = "fast"  # training profile ("paper" or "fast")
     transitions: int = 50_000  # offline transitions collected with the uniform policy
     seed: int = 0  # seed of collection and training; test run i uses seed + i
-    episodes: int = 100  # test runs per model
+    episodes: int | None = None  # test runs per model in each evaluation split (None: the split's own count, else 100)
     variant_episodes: int = 20  # test runs per model on each of the problem's task variants (0: skip)
     planning_time_s: float = 1.0  # planning budget per step
     planner: str = "vopp"  # planner name
@@ -135,6 +135,14 @@ def belief_figure(cfg: ExperimentConfig, problem, world_model, path: Path, title
     return plot_belief_evolution(problem, episode, path, title=title)
 
 
+def split_episodes(cfg: ExperimentConfig, split: str) -> int:
+    """Test runs per model on ``split``: ``cfg.episodes`` where given, else the split's own count
+    (``Split.episodes``), else 100."""
+    if cfg.episodes is not None:
+        return cfg.episodes
+    return spec(cfg.problem).splits[split].episodes or 100
+
+
 def _eval_name(split: str, kind: str) -> str:
     """``eval_KIND.json`` for a problem's only, unnamed split, else ``eval_SPLIT_KIND.json``."""
     return f"eval_{kind}.json" if split == "default" else f"eval_{split}_{kind}.json"
@@ -166,7 +174,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, runner=None) -> dict:
     runs: dict[tuple[str, str], Evaluation] = {}
     for split in problem_spec.eval_splits:
         problem = make(cfg.problem, split=split)
-        episodes = problem_spec.splits[split].episodes or cfg.episodes
+        episodes = split_episodes(cfg, split)
         runs[split, "learned"] = prepared(cfg, problem, str(model_dir), out / _eval_name(split, "learned"), episodes,
                                           learned)
         runs[split, "true_model"] = prepared(cfg, problem, "true", out / _eval_name(split, "true"), episodes)

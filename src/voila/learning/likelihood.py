@@ -3,13 +3,10 @@
 l is an MLP (paper: 3 hidden layers of 256, scalar output) over ``[s'_norm; x_n; r; onehot(a)]``
 plus a Student-t term in the residual r of x against f_Z's output (see :class:`LikelihoodModel`);
 particle weights are ``exp(l / lambda)`` (lambda is the filter's / planner's temperature).
-x is the observation for vector observations, and for images the latent ``z = E(s', a, o)`` of
-the frozen autoencoder, computed with the *same* s' that is being scored. So every image is
-scored the same way, whether it comes from the simulator or from the learned observation
-sampler (which decodes its latent z to a uint8 image, see ``world_model.py``):
-image -> frozen E(s', a, .) with the hypothesised s' -> l. A planner that wants to skip the
-decode can score a latent z directly with l only for the state that produced it; for any other
-state the image must be decoded and re-encoded with that state (not done here).
+x is the latent observation: o itself (flattened) for vector observations, and for images
+the latent ``z = E(a, o)`` of the frozen autoencoder (``autoencoder.py``), which depends on the
+image alone. So the filter encodes a real image once and scores every particle against it, and
+the planner scores a branch's sampled z against any candidate state, without images in the tree.
 
 Training: InfoNCE over all B x B pairs of a batch ``{(s'_i, a_i, o_i)}``, logits
 ``L[i, j] = l(s'_i, a_i, o_j)``. The paper normalises each row over observations j; its
@@ -30,15 +27,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from voila.learning.autoencoder import ConvObservationAutoencoder
 from voila.learning.nets import ConditionedMLP, Normalizer
 
 
 class LikelihoodModel(nn.Module):
-    """l(s', a, o): ``[B, S], [B], [B, *obs_shape] -> [B]`` (unnormalised log-likelihood, float32).
+    """l(s', a, x): ``[B, S], [B], [B, X] -> [B]`` (unnormalised log-likelihood, float32).
 
     ``l = MLP([s'_n; x_n; r; onehot(a)]) - sum_k q_k (nu + 1) / 2 * log(1 + r_k^2 / nu)`` with
-    x = o (vectors) or z = E(s', a, o) (images), the residual ``r = (x - mu(s', a)) / sigma_r``
+    x = o (vectors) or z = E(a, o) (images), the residual ``r = (x - mu(s', a)) / sigma_r``
     against the observation sampler's noise-free output ``mu = f_Z(s', a, omega_Z = 0)`` (plus the
     observation mean the sampler is centred on, ``regression.py``),
     sigma_r its robust (MAD) spread on the training data, q > 0 learned (initially 1), nu = 4.
@@ -50,28 +46,23 @@ class LikelihoodModel(nn.Module):
     the InfoNCE loss explodes; the t term still separates a 40-sigma residual by ~15 nats per
     dimension.
     ``residual=False`` gives the paper's plain MLP on ``[s'; a; o]``.
-    ``autoencoder`` (images) and ``f_Z`` are frozen references, not part of this module's state.
+    ``f_Z`` is a frozen reference, not part of this module's state.
     """
 
     def __init__(self, state_dim: int, obs_dim: int, num_actions: int, width: int = 256, num_layers: int = 3,
-                 autoencoder: ConvObservationAutoencoder | None = None, residual: bool = True):
+                 residual: bool = True):
         super().__init__()
         self.state_dim, self.obs_dim, self.num_actions, self.residual = state_dim, obs_dim, num_actions, residual
         self.state_norm = Normalizer(state_dim)
-        self.obs_norm = Normalizer(obs_dim)  # of o (vector) or of z = E(s', a, o) (images)
+        self.obs_norm = Normalizer(obs_dim)  # of x
         self.register_buffer("resid_std", torch.ones(obs_dim))  # sigma_r
         in_dim = state_dim + obs_dim * (2 if residual else 1)
         self.net = ConditionedMLP(in_dim, num_actions, 1, width, num_layers)
         self.nu = 4.0  # degrees of freedom of the Student-t residual term
         # q = softplus(quad) > 0, initially 1 (an exact Student-t log-density up to a constant)
         self.quad = nn.Parameter(torch.full((obs_dim,), math.log(math.e - 1) if residual else 0.0), requires_grad=residual)
-        self.autoencoder = [autoencoder]  # lists: references kept out of this module's state_dict
-        self.f_Z = [None]
+        self.f_Z = [None]  # lists: references kept out of this module's state_dict
         self.mean = [None]
-
-    @property
-    def image(self) -> bool:
-        return self.autoencoder[0] is not None
 
     def set_observation_sampler(self, f_z, mean=None) -> None:
         """The (frozen) distilled observation sampler whose output mu the residual is taken against,
@@ -121,42 +112,20 @@ class LikelihoodModel(nn.Module):
         t = torch.log1p(r.to(torch.float32) ** 2 / self.nu) * (-(self.nu + 1) / 2)  # log Student-t, per dimension
         return self.net.rest(h)[..., 0].to(torch.float32) + t @ F.softplus(self.quad.to(torch.float32))
 
-    def _latents(self, s_n: torch.Tensor, a: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
-        ae = self.autoencoder[0]
-        if o.stride(0) == 0:  # one image expanded over many particles: its conv features once
-            feats = ae.encode_features(o[:1]).expand(o.shape[0], -1)
-        else:
-            feats = ae.encode_features(o)
-        return ae.encode_from_features(feats, s_n, a).to(torch.float32)
-
-    def forward(self, s: torch.Tensor, a: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
-        """l(s'_i, a_i, o_i) for each row: ``-> [B]`` float32."""
+    def forward(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """l(s'_i, a_i, x_i) for each row: ``-> [B]`` float32."""
         s_n = self.state_norm(s.to(torch.float32))
-        x = self._latents(s_n, a, o) if self.image else o.to(torch.float32)
+        x = x.to(torch.float32)
         h = self._state_part(s_n, a) + self._obs_part(self.obs_norm(x))
         r = (x - self.mu(s, a)) / self.resid_std if self.residual else None
         return self._head(h, r)
 
-    def pair_logits(self, s: torch.Tensor, a: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
-        """``L[i, j] = l(s'_i, a_i, o_j)`` for all pairs: ``-> [B, B]`` float32."""
+    def pair_logits(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """``L[i, j] = l(s'_i, a_i, x_j)`` for all pairs: ``-> [B, B]`` float32."""
         s_n = self.state_norm(s.to(torch.float32))
-        B = s.shape[0]
-        hs = self._state_part(s_n, a)  # [B, H]
-        if self.image:
-            ae = self.autoencoder[0]
-            with torch.no_grad():
-                feats = ae.encode_features(o)  # [B, F], once per image
-                # z_ij = E(s'_i, a_i, o_j): the encoder's first layer splits the same way
-                w = ae.head.inp.weight
-                nf = feats.shape[1]
-                hf = feats @ w[:, :nf].T  # [B, H_e]
-                he = s_n.to(w.dtype) @ w[:, nf:].T + ae.head.inp.bias + ae.head.action(a)
-                x = ae.head.rest(he[:, None, :] + hf[None, :, :]).to(torch.float32)  # [B, B, X]
-            h = hs[:, None, :] + self._obs_part(self.obs_norm(x))
-        else:
-            x = o.to(torch.float32)[None, :, :].expand(B, B, -1)  # x_ij = o_j
-            h = hs[:, None, :] + self._obs_part(self.obs_norm(o.to(torch.float32)))[None, :, :]
-        r = (x - self.mu(s, a)[:, None, :]) / self.resid_std if self.residual else None
+        x = x.to(torch.float32)
+        h = self._state_part(s_n, a)[:, None, :] + self._obs_part(self.obs_norm(x))[None, :, :]
+        r = (x[None, :, :] - self.mu(s, a)[:, None, :]) / self.resid_std if self.residual else None
         return self._head(h, r)
 
     def config(self) -> dict:

@@ -68,7 +68,7 @@ def model_meta(data: Dataset, cfg: TrainConfig, data_dir: str | None) -> dict:
     meta["parameterisation"] = {
         "transition": "s' = s + f_T(s, a, omega_T) on the non-static dims; static copied, angles wrapped, "
                       "categorical rounded",
-        "observation": ("o = D(s', a, {})" if is_image(meta) else "o = {}").format(
+        "observation": ("o = D(a, z), z = {}" if is_image(meta) else "o = {}").format(
             "mu(s', a) + f_Z(s', a, omega_Z)" if cfg.observation_mean is not None else "f_Z(s', a, omega_Z)")}
     return meta
 
@@ -183,23 +183,19 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
         cfg.transition_diffusion, heldout=with_heldout(lambda g: td.loss(hs, ha, hdelta, g)))
     _distill(directory, "transition_distilled", td, comps["transition_distilled"], s[rows], a[rows], cfg, run)
 
-    # --- observations: x = o (flattened) or z = E(s', a, o), condition c = s' -------------
+    # --- observations: x = o (flattened) or z = E(a, o), condition c = s' -----------------
     if is_image(meta):
         ae = comps["autoencoder"]
         o_img, ho_img = train.observations.to(device), held.observations[:H].to(device)
-        if not component_done(directory, "autoencoder"):
-            ae.state_norm.fit(s2)
-        run("autoencoder", ae, lambda i, g: ae.loss(s2[i], a[i], o_img[i]), N, cfg.autoencoder,
-            heldout=with_heldout(lambda g: ae.loss(hs2, ha, ho_img)))
+        run("autoencoder", ae, lambda i, g: ae.loss(a[i], o_img[i]), N, cfg.autoencoder,
+            heldout=with_heldout(lambda g: ae.loss(ha, ho_img)))
         ae.requires_grad_(False).eval()
         with torch.no_grad():
-            x_obs = torch.cat([ae.encode(s2[i:i + 4096], a[i:i + 4096], o_img[i:i + 4096]) for i in range(0, N, 4096)])
-            hx_obs = ae.encode(hs2, ha, ho_img) if H else ho_img
-        lik_obs, hlik_obs = o_img, ho_img
+            x_obs = torch.cat([ae.encode(a[i:i + 4096], o_img[i:i + 4096]) for i in range(0, N, 4096)])
+            hx_obs = ae.encode(ha, ho_img)
     else:
         x_obs = train.observations.reshape(N, -1).to(device, torch.float32)
         hx_obs = held.observations[:H].reshape(H, -1).to(device, torch.float32)
-        lik_obs, hlik_obs = x_obs, hx_obs
     x_target, hx_target = x_obs, hx_obs  # what v_Z and f_Z model: x, or x - mu(s', a)
     if "observation_mean" in comps:
         mean = comps["observation_mean"]
@@ -233,11 +229,11 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
 
     def lik_loss(i, g):
         i = grouped_batch(i, nbrs, cfg.likelihood_group, g) if nbrs is not None else i
-        return info_nce(lik.pair_logits(s2[i], a[i], lik_obs[i]), cfg.likelihood_directions)
+        return info_nce(lik.pair_logits(s2[i], a[i], x_obs[i]), cfg.likelihood_directions)
 
     B = min(cfg.likelihood.batch_size, H)  # held-out InfoNCE over B x B pairs of ungrouped held-out rows
     run("likelihood", lik, lik_loss, N, cfg.likelihood, params=params,
-        heldout=with_heldout(lambda g: info_nce(lik.pair_logits(hs2[:B], ha[:B], hlik_obs[:B]),
+        heldout=with_heldout(lambda g: info_nce(lik.pair_logits(hs2[:B], ha[:B], hx_obs[:B]),
                                                 cfg.likelihood_directions)))
 
     summary = {"profile": cfg.profile, "components_s": times, "total_train_time_s": round(sum(times.values()), 3),

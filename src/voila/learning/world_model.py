@@ -6,10 +6,17 @@ Parameterisation (all learned in normalised units, de-normalised in float32 or w
   ``state_kinds`` (see :class:`StateLayout`): static dimensions are copied, angles learn the
   wrapped delta and are wrapped, categorical ones are rounded. The residual is added in the
   input states' dtype (float32 or float64), never in bfloat16;
-- observations: ``o = f_Z(s', a, omega_Z)`` for vector observations; for images
-  ``z = f_Z(s', a, omega_Z)``, ``o = D(s', a, z)`` returned as uint8 like the simulator's
-  images, so planner-sampled and real images are scored by the same path (see ``likelihood.py``);
-- likelihood: ``log_likelihood = l(s', a, o)``; particle weights ``exp(l / lambda)``.
+- observations: ``o = f_Z(s', a, omega_Z)`` for vector observations; for images the latent
+  ``z = f_Z(s', a, omega_Z)`` of the autoencoder (``autoencoder.py``), decoded ``o = D(a, z)`` to
+  uint8 only where an image is asked for (``sample_observations``: pictures, assess);
+- likelihood: ``l(s', a, x)`` on the latent observation x (o itself for vectors, z = E(a, o) for
+  images); particle weights ``exp(l / lambda)``.
+
+Planner and filter stay consistent on images through the latent members of
+:class:`~voila.pomdp.WorldModel`: the planner's tree stores the z that ``sample_latents`` draws
+(64 floats per branch, not a 3 KB image) and scores candidates with ``latent_log_likelihood``;
+the filter encodes each real image once (``encode_observations``, E depends on the image and the
+action alone) and scores its particles with the same ``latent_log_likelihood``.
 
 A model directory holds ``model.json`` (dimensions, state kinds, observation dtype, problem,
 training config, dataset header) and one ``NAME.safetensors`` + ``NAME.json`` per component
@@ -130,7 +137,7 @@ def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
     """Fresh (untrained) modules for a model description ``meta`` and a :class:`TrainConfig` ``cfg``.
 
     f_T and its teacher are conditioned on the whole state ``[S]`` and predict the ``X``
-    non-static dimensions (:class:`StateLayout`); f_Z, l and the autoencoder see all of s'.
+    non-static dimensions (:class:`StateLayout`); f_Z and l see all of s', the autoencoder none of it.
     """
     S, A = int(meta["state_dim"]), int(meta["num_actions"])
     x_t = StateLayout(model_state_kinds(meta)).x_dim
@@ -143,10 +150,8 @@ def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
     ff = {"fourier": cfg.fourier_features, "fourier_scale": cfg.fourier_scale}
     c["transition_diffusion"] = DiffusionSampler(S, x_t, A, td.width, td.num_layers, cfg.time_dim, **ff)
     c["transition_distilled"] = DistilledSampler(S, x_t, A, tf.width, tf.num_layers, **ff)
-    ae = None
     if image:
-        ae = ConvObservationAutoencoder(obs_shape, S, A, cfg.latent_dim, ac.width, ac.num_layers)
-        c["autoencoder"] = ae
+        c["autoencoder"] = ConvObservationAutoencoder(obs_shape, A, cfg.latent_dim, ac.width, ac.num_layers)
     obs_fourier = cfg.fourier_features if cfg.observation_fourier_features is None else cfg.observation_fourier_features
     obs_scale = cfg.fourier_scale if cfg.observation_fourier_scale is None else cfg.observation_fourier_scale
     ff = {"fourier": obs_fourier, "fourier_scale": obs_scale}
@@ -155,8 +160,7 @@ def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
         c["observation_mean"] = MeanRegressor(S, x_o, A, mc.width, mc.num_layers, **ff)
     c["observation_diffusion"] = DiffusionSampler(S, x_o, A, od.width, od.num_layers, cfg.time_dim, **ff)
     c["observation_distilled"] = DistilledSampler(S, x_o, A, of.width, of.num_layers, **ff)
-    c["likelihood"] = LikelihoodModel(S, x_o, A, lc.width, lc.num_layers, autoencoder=ae,
-                                      residual=cfg.likelihood_residual)
+    c["likelihood"] = LikelihoodModel(S, x_o, A, lc.width, lc.num_layers, residual=cfg.likelihood_residual)
     c["likelihood"].set_observation_sampler(c["observation_distilled"], c.get("observation_mean"))
     return c
 
@@ -261,42 +265,70 @@ class LearnedWorldModel(WorldModel):
         delta = self.f_T.x_norm.inverse(delta_n)  # float32, outside inference mode -> ordinary tensor
         return self.layout.step(states, delta)
 
-    def sample_latent_observations(self, next_states: torch.Tensor, actions: torch.Tensor,
-                                   generator: torch.Generator | None = None) -> torch.Tensor:
-        """f_Z's output in raw units: ``[B, S], [B] -> [B, D_o]`` (o flattened, or the image latent z)."""
+    @property
+    def latent_shape(self) -> tuple[int, ...]:
+        """``(latent_dim,)`` for images (z), else ``obs_shape``."""
+        return (self.f_Z.x_dim,) if self.image else self.obs_shape
+
+    def encode_observations(self, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """x = E(a, o) for images (uint8 ``[B, C, H, W] -> [B, latent_dim]`` float32; one image
+        expanded over B rows is encoded once), else o unchanged."""
+        batch = observations.shape[0] if isinstance(observations, torch.Tensor) and observations.ndim else 0
+        check_observations(observations, self.obs_shape, batch)
+        check_actions(actions, self.num_actions, batch)
+        if not self.image:
+            return observations
+        if observations.dtype != torch.uint8:
+            raise TypeError(f"this model's observations are uint8 images, got dtype {observations.dtype}")
+        with torch.inference_mode():
+            if observations.stride(0) == 0 and bool((actions == actions[:1]).all()):
+                z = self.autoencoder.encode(actions[:1], observations[:1]).expand(observations.shape[0], -1)
+            else:
+                z = self._in_chunks(self.autoencoder.encode, self.autoencoder.width, actions, observations)
+        return z.clone()
+
+    def sample_latents(self, next_states: torch.Tensor, actions: torch.Tensor,
+                       generator: torch.Generator | None = None) -> torch.Tensor:
+        """f_Z's output in raw units: ``[B, S], [B] -> [B, *latent_shape]`` float32 (o, or the image latent z)."""
+        check_states(next_states, self.state_dim, "next_states")
+        check_actions(actions, self.num_actions, next_states.shape[0])
         omega = self._noise(next_states.shape[0], self.f_Z.x_dim, generator)
         x = self.f_Z.x_norm.inverse(self._sample("observation", next_states, actions, omega))
-        if self.observation_mean is not None:  # o = mu(s', a) + f_Z(s', a, omega_Z)
+        if self.observation_mean is not None:  # x = mu(s', a) + f_Z(s', a, omega_Z)
             with torch.inference_mode():
                 mu = self._in_chunks(self.observation_mean, self.observation_mean.net.width, next_states, actions)
             x = x + mu
-        return x
+        return x.reshape(-1, *self.latent_shape)
 
     def sample_observations(self, next_states: torch.Tensor, actions: torch.Tensor,
                             generator: torch.Generator | None = None) -> torch.Tensor:
         """o ~ f_Z(s', a, omega_Z): ``[B, S], [B] -> [B, *obs_shape]`` (float32, or uint8 images
-        ``[B, C, H, W]`` via D)."""
+        ``[B, C, H, W]`` decoded from z by D)."""
+        x = self.sample_latents(next_states, actions, generator)
+        if not self.image:
+            return x
+        with torch.inference_mode():
+            img = to_uint8(self._in_chunks(self.autoencoder.decode, self.autoencoder.width, actions, x))
+        return img.clone()
+
+    def latent_log_likelihood(self, next_states: torch.Tensor, actions: torch.Tensor,
+                              latents: torch.Tensor) -> torch.Tensor:
+        """l(s', a, x): ``[B, S], [B], [B, *latent_shape] -> [B]`` float32 (unnormalised log-likelihood)."""
         check_states(next_states, self.state_dim, "next_states")
         check_actions(actions, self.num_actions, next_states.shape[0])
-        x = self.sample_latent_observations(next_states, actions, generator)
-        if not self.image:
-            return x.reshape(-1, *self.obs_shape)
+        if self.image and isinstance(latents, torch.Tensor) and latents.dtype == torch.uint8:
+            raise TypeError(f"latents are float {list(self.latent_shape)}; encode uint8 images first "
+                            "(encode_observations), or score them with log_likelihood")
+        check_observations(latents, self.latent_shape, next_states.shape[0], "latents")
         with torch.inference_mode():
-            img = to_uint8(self.autoencoder.decode(next_states, actions, x))
-        return img.clone()
+            out = self._in_chunks(self.l, self.l.net.width, next_states, actions, latents.reshape(latents.shape[0], -1))
+        return out.clone()
 
     def log_likelihood(self, next_states: torch.Tensor, actions: torch.Tensor,
                        observations: torch.Tensor) -> torch.Tensor:
-        """l(s', a, o): ``[B, S], [B], [B, *obs_shape] -> [B]`` float32 (unnormalised log-likelihood)."""
-        check_states(next_states, self.state_dim, "next_states")
-        check_actions(actions, self.num_actions, next_states.shape[0])
+        """l(s', a, E(a, o)): ``[B, S], [B], [B, *obs_shape] -> [B]`` float32 (unnormalised log-likelihood)."""
         check_observations(observations, self.obs_shape, next_states.shape[0])
-        if self.image and observations.dtype != torch.uint8:
-            raise TypeError(f"this model's observations are uint8 images, got dtype {observations.dtype}")
-        obs = observations if self.image else observations.reshape(observations.shape[0], -1)
-        with torch.inference_mode():
-            out = self._in_chunks(self.l, self.l.net.width, next_states, actions, obs)
-        return out.clone()
+        return self.latent_log_likelihood(next_states, actions, self.encode_observations(observations, actions))
 
     def __repr__(self) -> str:
         return (f"LearnedWorldModel(problem={self.meta.get('problem')!r}, state_dim={self.state_dim}, "
@@ -379,7 +411,6 @@ def load_world_model(directory: str | Path, device: str | torch.device = "cpu", 
         load_component(directory, name, components[name], fix=f"retrain it: `rm {files} && {retrain}`")
     components = {n: components[n].to(device).eval().requires_grad_(False) for n in wanted}
     if "likelihood" in components:
-        components["likelihood"].autoencoder = [components.get("autoencoder")]
         components["likelihood"].set_observation_sampler(components["observation_distilled"],
                                                           components.get("observation_mean"))
     if dtype != torch.float32:

@@ -17,8 +17,9 @@ Belief nodes:
 - ``leaf_square [Nb]`` float64: the sum of the squared leaf values (``"mean_minus_sd"`` only).
 - ``weighted_value [Nb]`` float64: N(b) V(b) as last added into the parent's ``action_return``.
 - ``parent [Nb]`` int64: flat id of the action node the node hangs under (the sink's for the root).
-- ``obs [Nb, *obs_shape]``: the branch's observation; ``state [Nb, S]``: the successor state that
-  produced it (the branch's reference particle).
+- ``obs [Nb, *latent_shape]``: the branch's latent observation (``WorldModel.sample_latents``: o
+  itself, or an image model's z); ``state [Nb, S]``: the successor state that produced it (the
+  branch's reference particle).
 - ``scratch [Nb]`` int64: work space of the backup (which position stands for a node).
 - ``psi [Nb, A]``: preferences Psi(b, a); entries of unexpanded actions hold the prior.
 - ``psi_set [Nb, A]`` (0/1 in the search dtype): 1 where ``psi`` holds a value of the PORPP update
@@ -63,7 +64,7 @@ class BeliefTree:
         self,
         num_actions: int,
         state_dim: int,
-        obs_shape: Sequence[int],
+        latent_shape: Sequence[int],
         obs_dtype: torch.dtype,
         dtype: torch.dtype,
         device: torch.device,
@@ -83,7 +84,7 @@ class BeliefTree:
             "leaf_square": ((), f64),
             "weighted_value": ((), f64),
             "parent": ((), i64),
-            "obs": (tuple(obs_shape), obs_dtype),
+            "obs": (tuple(latent_shape), obs_dtype),
             "state": ((state_dim,), dtype),
             "scratch": ((), i64),
             "psi": (a, dtype),
@@ -140,7 +141,7 @@ class BeliefTree:
         generator: torch.Generator | None = None,
     ) -> slice:
         """Append ``n`` empty belief nodes under action nodes ``parent [n]`` (flat ids); returns
-        their rows. ``obs [n, *obs_shape]`` and ``state [n, S]``: the branch observations and the
+        their rows. ``obs [n, *latent_shape]`` and ``state [n, S]``: the branch observations and the
         states that produced them (unset for the sink and the root). A new node's preferences are
         all 0: the uniform reference policy until its first backup writes the prior.
         """

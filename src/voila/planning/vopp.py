@@ -346,7 +346,7 @@ class VOPP(Planner):
             actions = torch.zeros(rows, dtype=torch.long, device=device)
             start = time.perf_counter()
             next_states = wm.sample_next_states(states, actions, generator=generator)
-            wm.log_likelihood(next_states, actions, wm.sample_observations(next_states, actions, generator=generator))
+            wm.latent_log_likelihood(next_states, actions, wm.sample_latents(next_states, actions, generator=generator))
             self._level_s_per_sim = (time.perf_counter() - start) / rows
 
     def _prepare(self, device: torch.device) -> BeliefTree:
@@ -355,11 +355,11 @@ class VOPP(Planner):
         if self.tree is None or self.tree.device != device:
             probe = torch.zeros(1, wm.state_dim, dtype=self.config.dtype, device=device)
             with unchecked():
-                obs_dtype = wm.sample_observations(probe, torch.zeros(1, dtype=torch.long, device=device)).dtype
+                obs_dtype = wm.sample_latents(probe, torch.zeros(1, dtype=torch.long, device=device)).dtype
             capacity = 4 * self.config.num_parallel_sims
             self._generator = torch.Generator(device).manual_seed(self.config.seed)
             self.tree = BeliefTree(
-                self.num_actions, wm.state_dim, wm.obs_shape, obs_dtype, self.config.dtype, device, capacity,
+                self.num_actions, wm.state_dim, wm.latent_shape, obs_dtype, self.config.dtype, device, capacity,
                 self._generator, self.config.leaf_estimate,
             )
         elif self._fresh_tree:
@@ -483,8 +483,8 @@ class VOPP(Planner):
         created = torch.nonzero(creates).squeeze(1)
         created_under = action_node.index_select(0, created)
         created_states = next_states.index_select(0, created)
-        # Only the simulations that open a branch need an observation: o ~ Z(s', a).
-        observations = wm.sample_observations(created_states, actions.index_select(0, created), generator=generator)
+        # Only the simulations that open a branch need an observation: x ~ Z(s', a), latent (see WorldModel).
+        observations = wm.sample_latents(created_states, actions.index_select(0, created), generator=generator)
         tree.new_nodes(created.numel(), created_under, observations, created_states, generator)
         slots = (block_start + old_children + rank).index_select(0, created)
         tree.child_pool.index_copy_(0, slots, new_ids.index_select(0, created))
@@ -551,7 +551,7 @@ class VOPP(Planner):
             dim=1,
         )
         observations = tree["obs"].index_select(0, branch).repeat_interleave(k, dim=0)
-        log_lik = self.world_model.log_likelihood(
+        log_lik = self.world_model.latent_log_likelihood(
             candidates.view(num * k, -1), actions.repeat_interleave(k), observations
         ).view(num, k)
         log_weight = torch.nan_to_num(log_lik.to(cfg.dtype), nan=-torch.inf) / cfg.lam

@@ -1,9 +1,13 @@
 import matplotlib.image as mpimg
+import matplotlib.pyplot as plt
 import pytest
 import torch
 
 import voila
-from voila.experiments.plots import plot_belief_evolution
+from voila.experiments.plots import (
+    belief_figure, observation_strip_figure, plot_belief_evolution, plot_observation_strip)
+from voila.planning import make_planner
+from voila.problems import spec
 
 
 def test_belief_evolution_figure(tmp_path):
@@ -18,3 +22,28 @@ def test_belief_evolution_figure(tmp_path):
     unrecorded = voila.run_episode(problem, planner, problem.true_model, belief, seed=4, max_steps=2)
     with pytest.raises(ValueError, match="record_particles=True"):
         plot_belief_evolution(problem, unrecorded, tmp_path / "x.png")
+
+
+def test_observation_strip(tmp_path):
+    problem_spec = spec("legged-navigation")
+    path = plot_observation_strip("legged-navigation", tmp_path / "strip.png", per_split=3)
+    image = mpimg.imread(path)
+    assert image.shape[0] > 100 * len(problem_spec.eval_splits)  # one row per evaluation split
+    assert image.shape[1] > 3 * 100  # three observations side by side, after the split's label
+    assert image[..., :3].std() > 0.05
+    with pytest.raises(ValueError, match="floor-positioning"):
+        observation_strip_figure("floor-positioning")
+
+
+def test_belief_figure_shows_image_observations():
+    problem = voila.make("legged-navigation", split="config1")
+    belief = problem.initial_belief(200, generator=torch.Generator().manual_seed(2))
+    planner = make_planner("vopp", problem.task, problem.true_model, seed=0,
+                           options={"simulations": 64, "num_parallel_sims": 64})
+    result = voila.run_episode(problem, planner, problem.true_model, belief, seed=0, max_steps=3,
+                               record_particles=True)
+    figure = belief_figure(problem, result)
+    shown = [image for ax in figure.axes for image in ax.get_images()]
+    assert len(shown) == result.num_steps + 1  # o_0 .. o_T, one beside each panel
+    assert all(image.get_array().shape == (32, 32, 3) for image in shown)
+    plt.close(figure)

@@ -10,7 +10,9 @@
 - ``results.json``, ``results.md`` and ``results.csv`` (``results_SPLIT.csv`` per named split):
   written only once every evaluation is complete, so a partial evaluation is never reported
   as complete;
-- ``belief_evolution.png`` (one learned-model episode), ``learning_curves.png``.
+- ``belief_evolution.png`` (one learned-model episode), ``learning_curves.png``, and where the
+  observations are images ``observations.png`` (the observation of a few start states of each
+  evaluation split).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import torch
 from voila.agent import run_episode
 from voila.experiments.evaluate import (
     Evaluation, EvaluationConfig, filter_config, planner_config_options, run_evaluations)
-from voila.experiments.plots import plot_belief_evolution, plot_learning_curves
+from voila.experiments.plots import plot_belief_evolution, plot_learning_curves, plot_observation_strip
 from voila.learning.io import write_text
 from voila.planning import make_planner
 from voila.problems import DEFAULT_PROBLEM, make, spec
@@ -215,10 +217,12 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, runner=None) -> dict:
         sections.append((f"variant {variant_name}", f"Task variant ({variant_name}: {options}), "
                          f"{cfg.variant_episodes} test runs\n\n{md}", None))
 
-    # figures: one learned-model episode with its particles, and the training losses
+    # figures: one learned-model episode with its particles, the training losses, image observations
     belief_figure(cfg, first, learned, out / "belief_evolution.png",
                   title=f"{cfg.problem}, learned model ({cfg.profile}), test run 0")
     plot_learning_curves(model_dir, out / "learning_curves.png")
+    if problem_spec.image:
+        plot_observation_strip(cfg.problem, out / "observations.png", seed=cfg.seed)
 
     md = f"{cfg.problem}\n\n" + "\n\n".join(text for _, text, _ in sections) + "\n"
     strip = lambda e: {k: v for k, v in e.items() if k != "per_episode"}  # noqa: E731

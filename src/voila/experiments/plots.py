@@ -1,9 +1,11 @@
-"""Figures a person can read without the code: a belief's evolution over an episode, and the
-learning curves of a trained model.
+"""Figures a person can read without the code: a belief's evolution over an episode, a
+problem's image observations at start states of its evaluation splits, and the learning curves
+of a trained model.
 
 Nothing here names a problem: what the world looks like (``ProblemSpec.draw_world``, its
 artists' ``label``s entering the legend), which state dimensions are drawn (``plot_dims``), the
-actions' names (``action_name``) and an optional one-line summary of a belief
+actions' names (``action_name``), whether observations are images (``obs_dtype == "uint8"``,
+laid out ``[C, H, W]``) and an optional one-line summary of a belief
 (``belief_caption(problem, particles [N, S], weights [N]) -> str``) come from the problem.
 """
 
@@ -18,7 +20,7 @@ import numpy as np
 import torch
 
 from voila.agent import EpisodeResult
-from voila.problems import Problem
+from voila.problems import Problem, make, spec
 
 # what each component's loss is (voila.learning: diffusion.py, distill.py, likelihood.py, autoencoder.py)
 LOSS_CAPTIONS = {
@@ -43,19 +45,30 @@ def belief_figure(problem: Problem, result: EpisodeResult, max_panels: int = 12,
     if result.initial_particles is None or any(s.particles is None for s in result.steps):
         raise ValueError("the episode has no recorded particles: run it with record_particles=True")
     spec = problem.spec
-    # panel t: the belief the plan at t starts from, the true state s_t, the action taken at t
-    frames = [(0, result.initial_particles, result.steps[0].state if result.steps else None)]
-    frames += [(s.t + 1, s.particles, s.next_state) for s in result.steps]
+    # panel t: the belief the plan at t starts from (after o_t), the true state s_t, the action taken at t
+    frames = [(0, result.initial_particles, result.initial_observation)]
+    frames += [(s.t + 1, s.particles, s.observation) for s in result.steps]
     if len(frames) > max_panels:
         keep = np.unique(np.linspace(0, len(frames) - 1, max_panels).round().astype(int))
         frames = [frames[k] for k in keep]
     cols = min(4, len(frames))
     rows = math.ceil(len(frames) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.4 * rows + 0.6), squeeze=False)
+    height = 2.4 * rows + 0.6
+    if spec.image:  # each panel: the world and, in a narrow axis right of it, o_t
+        fig = plt.figure(figsize=(3.9 * cols, height))
+        grid = fig.add_gridspec(rows, cols)
+        pairs = np.array([grid[k].subgridspec(1, 2, width_ratios=[2.4, 1], wspace=0.05).subplots()
+                          for k in range(rows * cols)])  # [rows * cols, 2]
+        axes, images = pairs[:, 0].reshape(rows, cols), pairs[:, 1]
+        for ax in images[len(frames):]:
+            ax.axis("off")
+    else:
+        fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, height), squeeze=False)
+        images = np.full(axes.shape, None)
     trajectory = np.array([result.steps[0].state] + [s.next_state for s in result.steps]) if result.steps else None
     i, j = spec.plot_dims
     caption = spec.belief_caption
-    for ax, (t, particles, state) in zip(axes.flat, frames):
+    for ax, image_ax, (t, particles, observation) in zip(axes.flat, images.flat, frames):
         if spec.draw_world is not None:
             spec.draw_world(ax, problem)
         else:
@@ -74,6 +87,14 @@ def belief_figure(problem: Problem, result: EpisodeResult, max_panels: int = 12,
         if caption is not None:  # run_episode records the particles, not their weights: each counts alike
             lines.append(caption(problem, torch.as_tensor(p, dtype=torch.float64), torch.full((len(p),), 1 / len(p))))
         ax.set_title("\n".join(lines), fontsize=8)
+        if image_ax is not None:
+            ax.set_anchor("E")  # the world next to its o_t
+            image_ax.set_anchor("W")
+            if observation is None:  # o_0 of an episode that did not observe its start
+                image_ax.axis("off")
+            else:
+                _show_image(image_ax, observation)
+                image_ax.set_title(f"observation o_{t}", fontsize=7)
     handles = [Line2D([], [], marker="o", color="tab:blue", alpha=0.6, linestyle="none", markersize=4,
                       label="belief particles"),
                Line2D([], [], marker="*", markersize=10, markerfacecolor="none", markeredgecolor="k",
@@ -86,7 +107,7 @@ def belief_figure(problem: Problem, result: EpisodeResult, max_panels: int = 12,
     outcome = "success" if result.success else "failure"
     fig.suptitle(title or f"{problem.name}: belief evolution ({outcome}, {result.num_steps} steps, "
                  f"discounted return {result.discounted_return:.1f})", fontsize=10)
-    _tidy(fig, axes, len(frames), bottom=0.5 / (2.4 * rows + 0.6))
+    _tidy(fig, axes, len(frames), bottom=0.5 / height)
     return fig
 
 
@@ -97,8 +118,53 @@ def plot_belief_evolution(
     ``record_particles=True``: the world as the problem draws it, the belief's particles (blue,
     drawn over the hollow star of the true state, so a collapsed belief stays visible), the path so
     far, and in each panel's title the action taken and the problem's ``belief_caption`` where it
-    has one; a legend names every mark. Writes a PNG to ``path`` (folders created)."""
+    has one; a legend names every mark. Where observations are images, the observation o_t the
+    belief of panel t has taken in is shown beside it. Writes a PNG to ``path`` (folders created)."""
     return _save(belief_figure(problem, result, max_panels, title), path)
+
+
+def observation_strip_figure(problem_name: str, per_split: int = 6, seed: int = 0):
+    """The figure of :func:`plot_observation_strip` (a matplotlib ``Figure``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    problem_spec = spec(problem_name)
+    if not problem_spec.image:
+        raise ValueError(f"{problem_name}'s observations are {problem_spec.obs_dtype} vectors, not images: "
+                         "it has no observation strip")
+    splits = problem_spec.eval_splits
+    label_width = 2.2  # inches of the column naming each split, beside images 1.25 wide
+    fig, axes = plt.subplots(len(splits), per_split + 1, squeeze=False,
+                             figsize=(label_width + 1.25 * per_split, 1.45 * len(splits) + 0.5),
+                             width_ratios=[label_width / 1.25] + [1] * per_split)
+    i, j = problem_spec.plot_dims
+    for row, split in zip(axes, splits):
+        problem = make(problem_name, split=split)
+        generator = torch.Generator().manual_seed(seed)
+        states = problem.sample_start_states(per_split, generator=generator).double()  # [per_split, S]
+        actions = torch.full((per_split,), problem.null_action)
+        observations = problem.simulator.sample_observations(states, actions, generator=generator)  # [n, C, H, W]
+        label = "\n".join(textwrap.wrap(f"{split}: {problem_spec.splits[split].description}", 30))
+        row[0].text(0, 0.5, label, fontsize=7, va="center", ha="left", transform=row[0].transAxes)
+        row[0].axis("off")
+        for ax, state, observation in zip(row[1:], states.tolist(), observations):
+            _show_image(ax, observation)
+            ax.set_xlabel(f"s[{i}], s[{j}] = {state[i]:.1f}, {state[j]:.1f}", fontsize=6)
+    fig.suptitle(f"{problem_name}: the observation of {per_split} start states per evaluation split "
+                 f"(action {problem_spec.action_name(problem_spec.null_action)}, seed {seed})", fontsize=9)
+    _tidy(fig, axes, axes.size)
+    return fig
+
+
+def plot_observation_strip(problem_name: str, path: str | Path, per_split: int = 6, seed: int = 0) -> Path:
+    """For an image-observation problem, one row per evaluation split (named and described):
+    the simulator's observations (with the null action, as reset takes o_0) of ``per_split``
+    start states drawn from the split (generator seeded with ``seed`` in every split, so splits
+    that share a start distribution show the same positions), each above its plotted state
+    coordinates. Other problems raise ``ValueError``. Writes a PNG to ``path`` (folders created)."""
+    return _save(observation_strip_figure(problem_name, per_split, seed), path)
 
 
 def learning_curves_figure(model_dir: str | Path):
@@ -140,6 +206,18 @@ def plot_learning_curves(model_dir: str | Path, path: str | Path) -> Path:
     (faint), smoothed, on held-out rows where the training logged it, against the optimiser step,
     with a line saying what the loss is. Writes a PNG to ``path`` (folders created)."""
     return _save(learning_curves_figure(model_dir), path)
+
+
+def _show_image(ax, observation) -> None:
+    """Draw an image observation ``[C, H, W]`` (uint8, a tensor or nested lists; C = 1 grey) on
+    ``ax``, pixel for pixel, without ticks."""
+    image = np.asarray(observation, dtype=np.uint8).transpose(1, 2, 0)  # [H, W, C]
+    if image.shape[2] == 1:
+        ax.imshow(image[..., 0], cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+    else:
+        ax.imshow(image, interpolation="nearest")
+    ax.set_xticks([])
+    ax.set_yticks([])
 
 
 def _tidy(fig, axes, used: int, bottom: float = 0.0) -> None:

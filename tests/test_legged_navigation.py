@@ -250,11 +250,23 @@ def test_the_initial_belief_and_the_splits_draw_the_spec_start_region(problem):
         assert {tuple(row) for row in starts[:, 6:].tolist()} == allowed
 
 
-def test_the_heuristic_is_the_discounted_straight_line_bound(problem):
-    # the goal disc's top edge is at y = -5.5; 2.5 m per action at most
+def test_the_heuristic_is_the_discounted_route_bound(problem):
+    # past both walls the route is straight: the goal disc's top edge is at y = -5.5; 2.5 m per action at most
     s = states(state(7.5, -3.0), state(7.5, -2.9), state(7.5, -7.5), state(9.7, 0.0))
     h = problem.task.heuristic_value(s)
     assert h.tolist() == pytest.approx([500.0, -1 + 0.99 * 500, 0.0, 0.0])  # 1 action, 2 actions, terminal twice
+
+
+def test_the_route_crosses_each_wall_ahead_inside_its_gap():
+    # configuration 3 (gaps centred at y = 0), from (-8, 0): straight to B's gap, its lower edge
+    # less the robot's radius (3, -1.1) (the line meets A's plane at y = -0.6, inside A's gap), then to the goal
+    s = states(state(-8.0, 0.0, config=3), state(-8.0, 0.0, config=1), state(5.0, 0.0, config=1))
+    expected = math.hypot(11.0, 1.1) + math.hypot(4.5, 6.4) - 2.0
+    length = ln.route_length(s)
+    assert float(length[0]) == pytest.approx(expected, abs=1e-4)
+    # configuration 1 sends the route over the top of A and under B: longer than the straight line
+    assert float(length[1]) > math.hypot(15.5, 7.5) - 2.0 + 5.0
+    assert float(length[2]) == pytest.approx(math.hypot(2.5, 7.5) - 2.0, abs=1e-4)  # no wall ahead
 
 
 def test_bad_input_is_refused_with_what_to_fix(problem):

@@ -509,18 +509,53 @@ class LeggedNavigationTask(Task):
         return select(collided, torch.full_like(reward, self.collision_reward), reward)
 
     def heuristic_value(self, states: torch.Tensor) -> torch.Tensor:
-        """An optimistic value, walls ignored: ``[B, 10] -> [B]``; terminal states are worth 0.
+        """An optimistic value along the shortest route through the walls' gaps: ``[B, 10] -> [B]``;
+        terminal states are worth 0.
 
-        n = the fewest actions that cover the straight-line distance to the goal disc at
-        HEURISTIC_SPEED (2.5 m per action, at least 1); value = n - 1 step rewards, then the goal
-        reward, discounted.
+        The route (:func:`route_length`) crosses each wall still ahead (x below its plane) inside its
+        gap, boxes ignored; n = the fewest actions that cover it at HEURISTIC_SPEED (2.5 m per action,
+        at least 1); value = n - 1 step rewards, then the goal reward, discounted.
         """
-        x, y = states[:, 0], states[:, 1]
-        gap = (torch.hypot(x - GOAL_CENTRE[0], y - GOAL_CENTRE[1]) - GOAL_RADIUS).clamp(min=0)
-        n = torch.ceil(gap / (HEURISTIC_SPEED * ACTION_DURATION)).clamp(min=1)
+        n = torch.ceil(route_length(states) / (HEURISTIC_SPEED * ACTION_DURATION)).clamp(min=1)
         g_n_minus_1 = self.discount ** (n - 1)
         value = self.step_reward * (1 - g_n_minus_1) / (1 - self.discount) + g_n_minus_1 * self.goal_reward
         return select(self.is_terminal(states), torch.zeros_like(value), value)
+
+
+def route_length(states: torch.Tensor, rounds: int = 3) -> torch.Tensor:
+    """Length of the shortest path from each state's (x, y) to the goal disc that crosses every
+    wall still ahead (x < its plane) inside its gap, boxes ignored: ``[B, 10] -> [B]`` metres.
+
+    A wall's crossing point lies on its plane, its y within the gap less the robot's radius; each
+    round moves every crossing point to where the straight line between its neighbours on the
+    path meets the plane, clamped to the gap (the path length is convex in the crossing points,
+    and this is its exact minimiser in one point with the others fixed).
+    """
+    x, y = states[:, 0], states[:, 1]
+    walls = states[:, 6:10]
+    half = GAP_WIDTH / 2 - ROBOT_RADIUS
+    plane = walls[:, [0, 2]]  # [B, 2]: xA, xB
+    gap = walls[:, [1, 3]]  # [B, 2]: gA, gB
+    ahead = x[:, None] < plane  # [B, 2]: the robot has this wall still to cross
+    goal_x = torch.full_like(x, GOAL_CENTRE[0])
+    goal_y = torch.full_like(y, GOAL_CENTRE[1])
+    # waypoints: start, crossing of A, crossing of B, goal centre; a wall not ahead sits at the start
+    cross_x = select(ahead, plane, x[:, None].expand_as(plane))
+    cross_y = select(ahead, gap, y[:, None].expand_as(gap))
+    for _ in range(rounds):
+        for k in range(2):
+            before_x, before_y = (x, y) if k == 0 else (cross_x[:, 0], cross_y[:, 0])
+            after_x, after_y = (cross_x[:, 1], cross_y[:, 1]) if k == 0 else (goal_x, goal_y)
+            span = (after_x - before_x).abs().clamp(min=1e-6)
+            share = ((cross_x[:, k] - before_x).abs() / span).clamp(0, 1)
+            line_y = before_y + share * (after_y - before_y)
+            clamped = torch.minimum(torch.maximum(line_y, gap[:, k] - half), gap[:, k] + half)
+            cross_y = cross_y.clone()
+            cross_y[:, k] = select(ahead[:, k], clamped, y)
+    px = torch.stack([x, cross_x[:, 0], cross_x[:, 1], goal_x], dim=1)
+    py = torch.stack([y, cross_y[:, 0], cross_y[:, 1], goal_y], dim=1)
+    legs = torch.hypot(px[:, 1:] - px[:, :-1], py[:, 1:] - py[:, :-1]).sum(dim=1)
+    return (legs - GOAL_RADIUS).clamp(min=0)
 
 
 def draw_world(ax, problem) -> None:

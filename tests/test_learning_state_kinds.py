@@ -184,3 +184,41 @@ def test_angle_samples_stay_wrapped_and_turn_across_pi(tmp_path):
     wrapped = wm.sample_next_states(s, a, torch.Generator().manual_seed(5))
     assert torch.allclose(wrap_angle(plain[:, 0]), wrapped[:, 0], atol=1e-6) and torch.equal(plain[:, 1], wrapped[:, 1])
     assert float((plain[crossing, 0] > math.pi).float().mean()) > 0.9  # unwrapped, it leaves [-pi, pi)
+
+
+# --- observed dimensions: the observation side sees only what the sensor depends on ----------------
+
+
+class SpinCompass(SpinWorld):
+    """SpinWorld with a compass that reads theta alone: o = (cos theta, sin theta) + N(0, 0.05^2)."""
+
+    obs_shape = (2,)
+
+    def sample_observations(self, next_states, actions, generator=None):
+        o = torch.stack([next_states[:, 0].cos(), next_states[:, 0].sin()], dim=1)
+        return o + 0.05 * torch.randn(o.shape, generator=generator, dtype=o.dtype)
+
+
+def test_observation_models_see_only_the_observed_dimensions(tmp_path):
+    data = collect(SpinCompass(), SpinTask(), 3000, seed=0, num_envs=60, problem="compass",
+                   state_kinds=("angle", "continuous"), observed_dims=(0,))
+    assert data.header["observed_dims"] == [0]
+    torch.manual_seed(0)
+    train_world_model(data, tmp_path / "m", tiny(other_steps=300))
+    assert json.loads((tmp_path / "m" / "model.json").read_text())["observed_dims"] == [0]
+    wm = load_world_model(tmp_path / "m")
+    assert wm.f_Z.cond_dim == 1 and wm.l.state_dim == 1 and wm.f_T.cond_dim == 2
+    n = 400
+    theta = (torch.rand(n, generator=torch.Generator().manual_seed(1)) * 2 - 1) * math.pi
+    a = torch.zeros(n, dtype=torch.long)
+    slow, fast = (torch.stack([theta, torch.full((n,), v)], dim=1) for v in (0.0, 3.0))
+    # v is not seen: the same draws and the same scores whatever v
+    assert torch.equal(wm.sample_latents(slow, a, torch.Generator().manual_seed(2)),
+                       wm.sample_latents(fast, a, torch.Generator().manual_seed(2)))
+    o = SpinCompass().sample_observations(slow, a, torch.Generator().manual_seed(3)).float()
+    assert torch.equal(wm.log_likelihood(slow, a, o), wm.log_likelihood(fast, a, o))
+    # and theta is: the state that made o beats one a radian away
+    off = torch.stack([wrap_angle(theta + 1.0), torch.zeros(n)], dim=1)
+    assert float((wm.log_likelihood(slow, a, o) > wm.log_likelihood(off, a, o)).float().mean()) > 0.9
+    with pytest.raises(ValueError, match="observed_dims"):
+        collect(SpinCompass(), SpinTask(), 100, observed_dims=(2,))

@@ -297,3 +297,16 @@ def test_an_empty_batch_gives_empty_results(problem):
     assert wm.sample_observations(s, a).shape == (0, 3, 32, 32)
     assert wm.log_likelihood(s, a, torch.zeros(0, 3, 32, 32, dtype=torch.uint8)).shape == (0,)
     assert task.reward(s, a, s).shape == task.heuristic_value(s).shape == task.is_terminal(s).shape == (0,)
+
+
+def test_stumble_shares_read_the_spec_s_mixture_from_the_simulator(problem):
+    g = torch.Generator().manual_seed(0)
+    n = 20000
+    s = problem.sample_start_states(n, generator=g)
+    s[: n // 2, 0] = 0.0  # on the rough strip, in the gap-free middle of the arena
+    a = torch.randint(ln.NUM_ACTIONS, (n,), generator=g)
+    shares = ln.stumble_shares(s, a, problem.simulator.sample_next_states(s, a, g))
+    # stumbles (v scaled by U(0.3, 0.7)) with probability 0.40 on the strip, 0.15 off it; about 1% of nominal
+    # steps also fall below 85% of the command (1 + N(0, 0.05^2) < 0.85 after tracking from rest)
+    assert shares["slow steps on the rough strip"] == pytest.approx(0.40, abs=0.025)
+    assert shares["slow steps off it"] == pytest.approx(0.15, abs=0.02)

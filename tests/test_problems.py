@@ -171,6 +171,9 @@ def test_a_bad_spec_is_refused_with_what_to_fix():
         ProblemSpec(state_kinds=("continuous", "static"), splits={"default": Split("x", world="moon")}, **base)
     with pytest.raises(ValueError, match="unknown split"):
         ProblemSpec(state_kinds=("continuous", "static"), eval_splits=("nope",), **base)
+    for dims in ((0, 2), (1, 1), ()):
+        with pytest.raises(ValueError, match=r"observed_dims must be distinct state dimensions 0\.\.1"):
+            ProblemSpec(state_kinds=("continuous", "static"), observed_dims=dims, **base)
 
 
 def test_voila_experiment_runs_the_toy_problem_end_to_end(tmp_path):

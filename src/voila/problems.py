@@ -65,6 +65,7 @@ class ProblemSpec:
     make_task: Callable[..., Task]  # task options -> the Task
     state_kinds: tuple[str, ...]  # one of STATE_KINDS per state dimension, in the state vector's order
     null_action: int  # the action with which reset's observation o_0 is taken
+    observed_dims: tuple[int, ...] | None = None  # the state dimensions observations depend on (None: all); the learned f_Z, mu and l see only these
     action_names: tuple[str, ...] = ()  # a short name per action, for tables (empty: the ids)
     obs_dtype: str = "float32"  # "float32" (vector readings) or "uint8" (images [C, H, W])
     observation_names: tuple[str, ...] = ()  # a short name per reading of a vector observation, for tables (empty: the indices)
@@ -82,6 +83,7 @@ class ProblemSpec:
     train_override: Mapping[str, Any] = field(default_factory=dict)  # merged into every training profile
     assess_radii: tuple[float, ...] = (0.1,)  # distances (state units) of `voila assess`'s neighbour checks
     held_moves: Callable[[WorldModel], Mapping[str, tuple[torch.Tensor, torch.Tensor]]] | None = None  # world -> name -> (states [M, S], actions [M]) a wall holds in place, for assess's leak check
+    transition_statistics: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], Mapping[str, float]] | None = None  # (states [M, S], actions [M], next_states [M, S]) -> named statistics, learned f_T against the simulator in assess
     observation_twin: Callable[[torch.Tensor], torch.Tensor] | None = None  # states [M, S] -> states no observation tells apart from them (where the simulator's likelihood agrees), for assess's likelihood calibration
     paper_columns: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(default_factory=dict)  # split -> column -> row
     plot_dims: tuple[int, int] = (0, 1)  # the state dimensions drawn as (x, y) in belief figures
@@ -94,6 +96,10 @@ class ProblemSpec:
         bad = [k for k in self.state_kinds if k not in STATE_KINDS]
         if bad:
             raise ValueError(f"{self.name}: unknown state kinds {bad}; known: {', '.join(STATE_KINDS)}")
+        if self.observed_dims is not None and (not self.observed_dims or len(set(self.observed_dims)) != len(
+                self.observed_dims) or not all(0 <= d < len(self.state_kinds) for d in self.observed_dims)):
+            raise ValueError(f"{self.name}: observed_dims must be distinct state dimensions 0..{len(self.state_kinds) - 1}, "
+                             f"got {self.observed_dims}")
         if self.obs_dtype not in OBS_DTYPES:
             raise ValueError(f"{self.name}: obs_dtype must be one of {OBS_DTYPES}, got {self.obs_dtype!r}")
         for name, split in self.splits.items():

@@ -558,6 +558,19 @@ def route_length(states: torch.Tensor, rounds: int = 3) -> torch.Tensor:
     return (legs - GOAL_RADIUS).clamp(min=0)
 
 
+def stumble_shares(states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> dict[str, float]:
+    """The share of slow steps (s' ends with v below 85% of the command: a stumble, v scaled by
+    U(0.3, 0.7)) among the moving commands that do not collide, for actions started on the
+    rough strip and off it (the spec's 0.40 and 0.15): ``[M, 10], [M], [M, 10] -> {name: share}``
+    (NaN where no such move)."""
+    command_v = _tables(states.dtype, states.device)["actions"][actions, 0]
+    moving = (command_v > 0) & ~collided_states(next_states)
+    slow = next_states[:, 4] < 0.85 * command_v
+    rough = (states[:, 0] >= ROUGH_STRIP[0]) & (states[:, 0] <= ROUGH_STRIP[1])
+    share = lambda m: float(slow[m].double().mean()) if bool(m.any()) else float("nan")  # noqa: E731
+    return {"slow steps on the rough strip": share(moving & rough), "slow steps off it": share(moving & ~rough)}
+
+
 def draw_world(ax, problem) -> None:
     """Arena, rough strip, obstacles, goal and the walls of the split's configurations (faint when
     the split holds several), in metres."""
@@ -628,6 +641,9 @@ def _spec():
         make_world=LeggedNavigationWorld,
         make_task=LeggedNavigationTask,
         state_kinds=("continuous",) * 6 + ("static",) * 4,
+        # the camera sees the pose and the walls, not the velocities: reset's o_0 (v = omega = 0,
+        # a state the random policy's s' never reach with theta = 0) is then no extrapolation
+        observed_dims=(0, 1, 2, 3, 6, 7, 8, 9),
         # Observations do not depend on the action, so o_0 is the same whichever is named; slow
         # forward is the mildest command.
         null_action=1,
@@ -637,9 +653,13 @@ def _spec():
         splits=splits,
         data_split="train",
         eval_splits=tuple(f"config{c}" for c in CONFIGURATIONS),
+        # A rendered image costs ~80 us, its exact likelihood ~60 us (2048 rows, one thread): 2048
+        # simulations per iteration left 2 PORPP iterations per second; 256 leave ~15
+        planner_options={"vopp": {"num_parallel_sims": 256}},
         collect_envs=500,  # 100 rounds for 50K transitions
         collect_episode_length=MAX_STEPS,
         assess_radii=(0.1, 0.3),  # metres: one sub-step at full speed, three
+        transition_statistics=stumble_shares,
         paper_columns=_paper_columns(),
         plot_dims=(0, 1),
         draw_world=draw_world,

@@ -88,14 +88,14 @@ def model_fingerprint(model: str) -> str:
     retrained model with the same weights has the same fingerprint."""
     if model == "true":
         return "true"
-    from voila.learning.world_model import COMPONENTS, is_image, read_model_meta
+    from voila.learning.world_model import planning_components, read_model_meta
 
     directory = Path(model)
     if (directory / "model.json").is_file():
         meta = read_model_meta(directory)
-        names = [n for n in COMPONENTS if not n.endswith("_diffusion")] + (["autoencoder"] if is_image(meta) else [])
-        described = {k: meta.get(k) for k in ("problem", "state_dim", "state_kinds", "obs_shape", "obs_dtype",
-                                              "num_actions")}
+        names = planning_components(meta)
+        described = {k: meta.get(k) for k in ("problem", "state_dim", "state_kinds", "observed_dims", "obs_shape",
+                                              "obs_dtype", "num_actions")}
         weights = {name: sha256_file(directory / f"{name}.safetensors") for name in names}
     else:
         from voila.baselines.checkpoint import latest_checkpoint

@@ -28,6 +28,11 @@ likelihood. Where the simulator has one (:func:`has_exact_likelihood`: its ``log
 called once on one held-out row, does not raise ``NotImplementedError``), the same ranking
 with it is the reference, and the rank (Spearman) and linear (Pearson) correlations of l with
 it over each observation's candidates are reported; otherwise they are skipped with the reason.
+
+Also: image models' autoencoder reconstruction error; the problem's own statistics of
+transitions (``ProblemSpec.transition_statistics``, e.g. the share of stumbles), learned against
+simulated; and per evaluation split, how often f_T lets through a move the simulator ends in
+failure (a wall of a configuration the data may never have shown) and ends a free one.
 """
 
 from __future__ import annotations
@@ -351,6 +356,64 @@ def held_move_leak(model: WorldModel, simulator: WorldModel, sets, radius: float
     return out
 
 
+def reconstruction(model: LearnedWorldModel, held: Dataset, rows: int, seed: int) -> dict:
+    """The image autoencoder on ``rows`` held-out images: mean squared pixel error (pixels in
+    [0, 1]) of D(a, E(a, o)) against o, beside the error of the held-out mean image (what a
+    latent that carried nothing would give)."""
+    pick = _pick(held, rows, torch.Generator().manual_seed(seed))
+    o, a = held.observations[pick], held.actions[pick]
+    target = o.to(torch.float32) / 255
+    with torch.inference_mode():
+        decoded = model.autoencoder.decode(a, model.encode_observations(o, a))
+    return {"images": int(pick.numel()), "mse": float(((decoded - target) ** 2).mean()),
+            "mean_image_mse": float(((target.mean(0, keepdim=True) - target) ** 2).mean()),
+            "about": "mean squared pixel error, pixels in [0, 1]: D(a, E(a, o)) against o, and the mean image against o"}
+
+
+def transition_statistics(model: WorldModel, simulator: WorldModel, held: Dataset, statistics, rows: int,
+                          samples: int, seed: int) -> dict:
+    """The problem's named statistics of transitions (``ProblemSpec.transition_statistics``:
+    ``(states [M, S], actions [M], next_states [M, S]) -> {name: float}``) of f_T and of the
+    simulator from the same ``rows`` held-out (s, a), ``samples`` draws each."""
+    g = torch.Generator().manual_seed(seed)
+    pick = _pick(held, rows, g)
+    s, a = _repeat(held.states[pick].double(), samples), _repeat(held.actions[pick], samples)
+    with unchecked():
+        learned = model.sample_next_states(s.float(), a, generator=g).double()
+        sim = simulator.sample_next_states(s, a, generator=g)
+    ours, theirs = statistics(s, a, learned), statistics(s, a, sim)
+    return {"conditions": int(pick.numel()), "samples": samples,
+            **{name: {"learned": float(value), "simulator": float(theirs[name])} for name, value in ours.items()}}
+
+
+def terminal_agreement(model: WorldModel, problem: Problem, transitions: int, seed: int) -> dict:
+    """Per evaluation split (walls the data may never have shown): ``transitions`` uniform-random
+    moves in the split's simulator; of the moves the simulator ends in failure (terminal, no
+    success: a collision), the share f_T lets through (its s' not terminal), and of the moves the
+    simulator lets through, the share f_T ends."""
+    from voila.learning.data import collect_problem
+    from voila.problems import make
+
+    out = {"transitions_per_split": transitions}
+    for k, split in enumerate(problem.spec.eval_splits):
+        world = make(problem.name, split=split)
+        data = collect_problem(world, transitions, seed=seed + k, num_envs=min(256, transitions))
+        task = world.task
+        with unchecked():
+            learned = model.sample_next_states(data.states, data.actions,
+                                               generator=torch.Generator().manual_seed(seed + k))
+        sim_end = task.is_terminal(data.next_states.double())
+        failed = sim_end & ~task.is_success(data.next_states.double())
+        free = ~sim_end
+        learned_end = task.is_terminal(learned.double())
+        out[split] = {"failures": int(failed.sum()), "free_moves": int(free.sum()),
+                      "failures_let_through": float((~learned_end[failed]).double().mean()) if failed.any() else None,
+                      "free_moves_ended": float(learned_end[free].double().mean()) if free.any() else None}
+    out["about"] = ("split -> of the simulator's failed moves (terminal without success), the share f_T's s' is not "
+                    "terminal (a wall walked through); of its free moves, the share f_T's s' is terminal")
+    return out
+
+
 def twin_calibration(scorer: WorldModel, simulator: WorldModel, held: Dataset, twin, observations: int,
                      exact: bool, seed: int) -> dict:
     """l(s', a, o) - l(twin(s'), a, o) for held-out (s', a, o), where ``twin`` (``ProblemSpec.observation_twin``)
@@ -415,7 +478,7 @@ def fidelity_table(report: dict, obs_names: tuple[str, ...] = ()) -> str:
 def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions: int = 200, samples: int = 64,
            steps: tuple[int, ...] = DEFAULT_STEPS, candidates: int = 64, observations: int = 2048, seed: int = 0,
            bf16_model: LearnedWorldModel | None = None, moment_conditions: int = 400, moment_samples: int = 256,
-           moment_ode_steps: int = 25) -> dict:
+           moment_ode_steps: int = 25, terminal_transitions: int = 2000) -> dict:
     """Everything ``voila assess`` reports (see the module docstring), against ``problem.simulator``
     with ``problem.spec``'s radii and state kinds."""
     t0 = time.perf_counter()
@@ -449,5 +512,12 @@ def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions
                                               exact is not None, seed + 19)
                              if spec.observation_twin else
                              f"{spec.name} declares no observation twins (ProblemSpec.observation_twin)"),
+        "reconstruction": (reconstruction(model, held, observations, seed + 23) if model.image
+                           else "vector observations: no autoencoder"),
+        "transition_statistics": (transition_statistics(model, simulator, held, spec.transition_statistics,
+                                                        conditions, samples, seed + 29)
+                                  if spec.transition_statistics else
+                                  f"{spec.name} declares no transition statistics (ProblemSpec.transition_statistics)"),
+        "terminal_agreement": terminal_agreement(model, problem, terminal_transitions, seed + 31),
         "assess_time_s": round(time.perf_counter() - t0, 3),
     }

@@ -118,6 +118,7 @@ def collect(
     start_states: Callable[..., torch.Tensor] | None = None,
     state_kinds: tuple[str, ...] | None = None,
     split: str = "default",
+    observed_dims: tuple[int, ...] | None = None,
 ) -> Dataset:
     """Run a uniform random policy in ``num_envs`` parallel episodes until ``num_transitions`` rows.
 
@@ -125,8 +126,9 @@ def collect(
     distribution), end when the task terminates or after ``episode_length`` steps (default
     ``task.max_steps``), and are immediately restarted in the same slot. The first
     ``num_transitions`` rows in time order are kept (so the last episodes may be cut short), then
-    ordered by episode. ``problem``, ``split`` and ``state_kinds`` (default all continuous) go
-    into the header, for the learned models.
+    ordered by episode. ``problem``, ``split``, ``state_kinds`` (default all continuous) and
+    ``observed_dims`` (the state dimensions observations depend on; default all) go into the
+    header, for the learned models.
     """
     if num_transitions < 1:
         raise ValueError(f"num_transitions must be at least 1, got {num_transitions}")
@@ -143,6 +145,8 @@ def collect(
     state_kinds = tuple(state_kinds or ("continuous",) * S)
     if len(state_kinds) != S:
         raise ValueError(f"state_kinds has {len(state_kinds)} entries for {S} state dimensions")
+    if observed_dims is not None and not all(0 <= d < S for d in observed_dims):
+        raise ValueError(f"observed_dims {list(observed_dims)} name dimensions outside 0..{S - 1}")
     states = start_states(num_envs, generator=g).to(torch.float64)
     episode = torch.arange(num_envs)
     step = torch.zeros(num_envs, dtype=torch.int64)
@@ -195,6 +199,7 @@ def collect(
         "problem": problem,
         "split": split,
         "state_kinds": list(state_kinds),
+        "observed_dims": None if observed_dims is None else list(observed_dims),
         "version": DATASET_VERSION,
         "seed": seed,
         "policy": "uniform",
@@ -220,7 +225,8 @@ def collect_problem(problem, num_transitions: int, seed: int = 0, num_envs: int 
     return collect(problem.simulator, problem.task, num_transitions, seed=seed,
                    num_envs=num_envs or spec.collect_envs,
                    episode_length=episode_length or spec.collect_episode_length, problem=problem.name,
-                   start_states=problem.sample_start_states, state_kinds=problem.state_kinds, split=problem.split)
+                   start_states=problem.sample_start_states, state_kinds=problem.state_kinds, split=problem.split,
+                   observed_dims=spec.observed_dims)
 
 
 SHARD_SEED_STRIDE = 1_000_003  # shard k of a collection seeded s collects with seed s + k * stride

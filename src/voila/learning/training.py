@@ -26,7 +26,7 @@ from voila.learning.io import read_json, read_tensors, write_json, write_tensors
 from voila.learning.likelihood import grouped_batch, info_nce, neighbour_table
 from voila.learning.trainer import component_done, fit, load_component
 from voila.learning.world_model import (MODEL_FORMAT, MODEL_VERSION, StateLayout, build_components, is_image,
-                                       model_state_kinds)
+                                       model_observed_dims, model_state_kinds)
 
 
 def training_device(device: str | torch.device) -> torch.device:
@@ -58,6 +58,7 @@ def model_meta(data: Dataset, cfg: TrainConfig, data_dir: str | None) -> dict:
         "problem": h["problem"],
         "state_dim": data.state_dim,
         "state_kinds": list(h.get("state_kinds") or ["continuous"] * data.state_dim),
+        "observed_dims": h.get("observed_dims"),
         "obs_shape": list(data.obs_shape),
         "obs_dtype": h["obs_dtype"],
         "num_actions": data.num_actions,
@@ -183,7 +184,9 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
         cfg.transition_diffusion, heldout=with_heldout(lambda g: td.loss(hs, ha, hdelta, g)))
     _distill(directory, "transition_distilled", td, comps["transition_distilled"], s[rows], a[rows], cfg, run)
 
-    # --- observations: x = o (flattened) or z = E(a, o), condition c = s' -----------------
+    # --- observations: x = o (flattened) or z = E(a, o), condition c = s'[observed dims] -----
+    dims = torch.tensor(model_observed_dims(meta), device=device)
+    os2, ohs2 = s2.index_select(1, dims), hs2.index_select(1, dims)
     if is_image(meta):
         ae = comps["autoencoder"]
         o_img, ho_img = train.observations.to(device), held.observations[:H].to(device)
@@ -200,40 +203,40 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
     if "observation_mean" in comps:
         mean = comps["observation_mean"]
         if not component_done(directory, "observation_mean"):
-            mean.fit_normalizers(s2, x_obs)
-        run("observation_mean", mean, lambda i, g: mean.loss(s2[i], a[i], x_obs[i]), N, cfg.observation_mean,
-            heldout=with_heldout(lambda g: mean.loss(hs2, ha, hx_obs)))
+            mean.fit_normalizers(os2, x_obs)
+        run("observation_mean", mean, lambda i, g: mean.loss(os2[i], a[i], x_obs[i]), N, cfg.observation_mean,
+            heldout=with_heldout(lambda g: mean.loss(ohs2, ha, hx_obs)))
         mean.requires_grad_(False).eval()
-        x_target = x_obs - mean.in_chunks(s2, a)
-        hx_target = hx_obs - mean.in_chunks(hs2, ha) if H else hx_obs
+        x_target = x_obs - mean.in_chunks(os2, a)
+        hx_target = hx_obs - mean.in_chunks(ohs2, ha) if H else hx_obs
     od = comps["observation_diffusion"]
     if not component_done(directory, "observation_diffusion"):
         # a residual is the noise plus mu's rare large misses (next to walls): scaled by its core's spread
-        od.fit_normalizers(s2, x_target, robust_x="observation_mean" in comps)
-    run("observation_diffusion", od, lambda i, g: od.loss(s2[i], a[i], x_target[i], g), N, cfg.observation_diffusion,
-        heldout=with_heldout(lambda g: od.loss(hs2, ha, hx_target, g)))
-    _distill(directory, "observation_distilled", od, comps["observation_distilled"], s2, a, cfg, run)
+        od.fit_normalizers(os2, x_target, robust_x="observation_mean" in comps)
+    run("observation_diffusion", od, lambda i, g: od.loss(os2[i], a[i], x_target[i], g), N, cfg.observation_diffusion,
+        heldout=with_heldout(lambda g: od.loss(ohs2, ha, hx_target, g)))
+    _distill(directory, "observation_distilled", od, comps["observation_distilled"], os2, a, cfg, run)
 
     # --- likelihood l(s', a, o): InfoNCE over B x B pairs ----------------------------------
     lik = comps["likelihood"]
     comps["observation_distilled"].requires_grad_(False).eval()
     if not component_done(directory, "likelihood"):
-        lik.state_norm.fit(s2)
+        lik.state_norm.fit(os2)
         lik.obs_norm.fit(x_obs)
         if lik.residual:
-            lik.fit_residual_scale(s2, a, x_obs)
+            lik.fit_residual_scale(os2, a, x_obs)
     params = list(lik.net.parameters()) + ([lik.quad] if lik.residual else [])
     nbrs = None
     if cfg.likelihood_group > 1 and not component_done(directory, "likelihood"):
-        nbrs = neighbour_table(lik.state_norm(s2), cfg.likelihood_neighbours)
+        nbrs = neighbour_table(lik.state_norm(os2), cfg.likelihood_neighbours)
 
     def lik_loss(i, g):
         i = grouped_batch(i, nbrs, cfg.likelihood_group, g) if nbrs is not None else i
-        return info_nce(lik.pair_logits(s2[i], a[i], x_obs[i]), cfg.likelihood_directions)
+        return info_nce(lik.pair_logits(os2[i], a[i], x_obs[i]), cfg.likelihood_directions)
 
     B = min(cfg.likelihood.batch_size, H)  # held-out InfoNCE over B x B pairs of ungrouped held-out rows
     run("likelihood", lik, lik_loss, N, cfg.likelihood, params=params,
-        heldout=with_heldout(lambda g: info_nce(lik.pair_logits(hs2[:B], ha[:B], hx_obs[:B]),
+        heldout=with_heldout(lambda g: info_nce(lik.pair_logits(ohs2[:B], ha[:B], hx_obs[:B]),
                                                 cfg.likelihood_directions)))
 
     summary = {"profile": cfg.profile, "components_s": times, "total_train_time_s": round(sum(times.values()), 3),

@@ -133,13 +133,22 @@ def is_image(meta: dict) -> bool:
     return meta.get("obs_dtype", "float32") == "uint8"
 
 
+def model_observed_dims(meta: dict) -> tuple[int, ...]:
+    """``meta["observed_dims"]``, the state dimensions f_Z, mu and l see; all of them where the
+    dataset declared none (and for models trained before it was recorded)."""
+    dims = meta.get("observed_dims")
+    return tuple(range(int(meta["state_dim"]))) if dims is None else tuple(int(d) for d in dims)
+
+
 def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
     """Fresh (untrained) modules for a model description ``meta`` and a :class:`TrainConfig` ``cfg``.
 
     f_T and its teacher are conditioned on the whole state ``[S]`` and predict the ``X``
-    non-static dimensions (:class:`StateLayout`); f_Z and l see all of s', the autoencoder none of it.
+    non-static dimensions (:class:`StateLayout`); f_Z, mu and l see the observed dimensions of s'
+    (:func:`model_observed_dims`), the autoencoder none of it.
     """
     S, A = int(meta["state_dim"]), int(meta["num_actions"])
+    S_o = len(model_observed_dims(meta))
     x_t = StateLayout(model_state_kinds(meta)).x_dim
     obs_shape = tuple(meta["obs_shape"])
     image = is_image(meta)
@@ -157,10 +166,10 @@ def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
     ff = {"fourier": obs_fourier, "fourier_scale": obs_scale}
     if cfg.observation_mean is not None:
         mc = cfg.observation_mean
-        c["observation_mean"] = MeanRegressor(S, x_o, A, mc.width, mc.num_layers, **ff)
-    c["observation_diffusion"] = DiffusionSampler(S, x_o, A, od.width, od.num_layers, cfg.time_dim, **ff)
-    c["observation_distilled"] = DistilledSampler(S, x_o, A, of.width, of.num_layers, **ff)
-    c["likelihood"] = LikelihoodModel(S, x_o, A, lc.width, lc.num_layers, residual=cfg.likelihood_residual)
+        c["observation_mean"] = MeanRegressor(S_o, x_o, A, mc.width, mc.num_layers, **ff)
+    c["observation_diffusion"] = DiffusionSampler(S_o, x_o, A, od.width, od.num_layers, cfg.time_dim, **ff)
+    c["observation_distilled"] = DistilledSampler(S_o, x_o, A, of.width, of.num_layers, **ff)
+    c["likelihood"] = LikelihoodModel(S_o, x_o, A, lc.width, lc.num_layers, residual=cfg.likelihood_residual)
     c["likelihood"].set_observation_sampler(c["observation_distilled"], c.get("observation_mean"))
     return c
 
@@ -223,6 +232,9 @@ class LearnedWorldModel(WorldModel):
         self.l = components["likelihood"]
         self.observation_mean = components.get("observation_mean")
         self.autoencoder = components.get("autoencoder")
+        dims = model_observed_dims(meta)
+        # f_Z, mu and l condition on s'[:, dims] (None: all of s', no copy)
+        self._observed = None if dims == tuple(range(self.state_dim)) else torch.tensor(dims, device=device)
 
     def with_sampler(self, sampler: str, ode_steps: int | None = None) -> LearnedWorldModel:
         """The same weights with another sampler (``"distilled"`` or ``"diffusion"``)."""
@@ -265,6 +277,10 @@ class LearnedWorldModel(WorldModel):
         delta = self.f_T.x_norm.inverse(delta_n)  # float32, outside inference mode -> ordinary tensor
         return self.layout.step(states, delta)
 
+    def observed_states(self, states: torch.Tensor) -> torch.Tensor:
+        """The dimensions of ``states [B, S]`` the observation side sees: ``-> [B, S_o]``."""
+        return states if self._observed is None else states.index_select(1, self._observed)
+
     @property
     def latent_shape(self) -> tuple[int, ...]:
         """``(latent_dim,)`` for images (z), else ``obs_shape``."""
@@ -293,10 +309,11 @@ class LearnedWorldModel(WorldModel):
         check_states(next_states, self.state_dim, "next_states")
         check_actions(actions, self.num_actions, next_states.shape[0])
         omega = self._noise(next_states.shape[0], self.f_Z.x_dim, generator)
-        x = self.f_Z.x_norm.inverse(self._sample("observation", next_states, actions, omega))
+        observed = self.observed_states(next_states)
+        x = self.f_Z.x_norm.inverse(self._sample("observation", observed, actions, omega))
         if self.observation_mean is not None:  # x = mu(s', a) + f_Z(s', a, omega_Z)
             with torch.inference_mode():
-                mu = self._in_chunks(self.observation_mean, self.observation_mean.net.width, next_states, actions)
+                mu = self._in_chunks(self.observation_mean, self.observation_mean.net.width, observed, actions)
             x = x + mu
         return x.reshape(-1, *self.latent_shape)
 
@@ -321,7 +338,8 @@ class LearnedWorldModel(WorldModel):
                             "(encode_observations), or score them with log_likelihood")
         check_observations(latents, self.latent_shape, next_states.shape[0], "latents")
         with torch.inference_mode():
-            out = self._in_chunks(self.l, self.l.net.width, next_states, actions, latents.reshape(latents.shape[0], -1))
+            out = self._in_chunks(self.l, self.l.net.width, self.observed_states(next_states), actions,
+                                  latents.reshape(latents.shape[0], -1))
         return out.clone()
 
     def log_likelihood(self, next_states: torch.Tensor, actions: torch.Tensor,

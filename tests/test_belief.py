@@ -149,3 +149,37 @@ def test_parameter_dimensions_move_after_a_collapse_and_static_ones_never():
     sd = float(out[:, 2].std())
     assert abs(sd - 0.05) < 4 * 0.05 / (2 * n) ** 0.5 and abs(float(out[:, 2].mean()) - 2.0) < 4 * 0.05 / n**0.5
     assert torch.equal(roughen(particles, 0.2, kinds, torch.Generator().manual_seed(0)), particles)  # no floor: stuck
+
+
+def test_a_composite_model_takes_transitions_from_one_model_and_observations_from_the_other():
+    from voila.pomdp import CompositeWorldModel
+
+    fp = voila.make("floor-positioning").true_model
+
+    class Frozen(type(fp)):
+        """FloorPositioning whose moves do nothing and whose sensor reads a constant."""
+
+        def sample_next_states(self, states, actions, generator=None):
+            return states.clone()
+
+        def sample_observations(self, next_states, actions, generator=None):
+            return torch.zeros(next_states.shape[0], *self.obs_shape, dtype=next_states.dtype)
+
+        def log_likelihood(self, next_states, actions, observations):
+            return torch.zeros(next_states.shape[0], dtype=next_states.dtype)
+
+    frozen = Frozen()
+    s = voila.make("floor-positioning").task.sample_initial_states(64, generator=torch.Generator().manual_seed(0))
+    a = torch.full((64,), 1)
+    moves_frozen = CompositeWorldModel(frozen, fp)
+    assert torch.equal(moves_frozen.sample_next_states(s, a), s)
+    o = fp.sample_observations(s, a, torch.Generator().manual_seed(1))
+    assert torch.equal(moves_frozen.log_likelihood(s, a, o), fp.log_likelihood(s, a, o))
+    assert moves_frozen.latent_shape == fp.obs_shape
+    sensor_frozen = CompositeWorldModel(fp, frozen)
+    assert not torch.equal(sensor_frozen.sample_next_states(s, a, torch.Generator().manual_seed(2)), s)
+    assert bool((sensor_frozen.sample_observations(s, a) == 0).all())
+    belief = ParticleBelief(s).update(sensor_frozen, 1, o[0])  # a flat likelihood: weights stay uniform
+    assert belief.info["ess"] == pytest.approx(64.0)
+    with pytest.raises(ValueError, match="disagree"):
+        CompositeWorldModel(fp, voila.make("legged-navigation").true_model)

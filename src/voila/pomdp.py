@@ -184,3 +184,42 @@ def default_device(generator: torch.Generator | None, device: torch.device | str
     if generator is not None:
         return generator.device
     return torch.device("cpu")
+
+
+class CompositeWorldModel(WorldModel):
+    """T from ``transitions``, Z (samplers, likelihood, latents) from ``observations``: e.g. a
+    learned f_T with the simulator's sensor, to measure what each learned part costs a planner.
+
+    Both must agree on ``state_dim`` and ``num_actions``; states are passed to each in the dtype
+    given (a learned model takes float32, a simulator float64 or float32).
+    """
+
+    def __init__(self, transitions: WorldModel, observations: WorldModel):
+        if (transitions.state_dim, transitions.num_actions) != (observations.state_dim, observations.num_actions):
+            raise ValueError(f"the two models disagree: state_dim {transitions.state_dim} vs {observations.state_dim}, "
+                             f"num_actions {transitions.num_actions} vs {observations.num_actions}")
+        self.transitions, self.observations = transitions, observations
+        self.state_dim, self.num_actions = transitions.state_dim, transitions.num_actions
+        self.obs_shape = tuple(observations.obs_shape)
+
+    @property
+    def latent_shape(self) -> tuple[int, ...]:
+        return self.observations.latent_shape
+
+    def sample_next_states(self, states, actions, generator=None):
+        return self.transitions.sample_next_states(states, actions, generator=generator)
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return self.observations.sample_observations(next_states, actions, generator=generator)
+
+    def log_likelihood(self, next_states, actions, observations):
+        return self.observations.log_likelihood(next_states, actions, observations)
+
+    def encode_observations(self, observations, actions):
+        return self.observations.encode_observations(observations, actions)
+
+    def sample_latents(self, next_states, actions, generator=None):
+        return self.observations.sample_latents(next_states, actions, generator=generator)
+
+    def latent_log_likelihood(self, next_states, actions, latents):
+        return self.observations.latent_log_likelihood(next_states, actions, latents)

@@ -81,6 +81,9 @@ def test_evaluate_plans_with_a_bfloat16_learned_model(trained, capsys):
     capsys.readouterr()
     assert main(["evaluate", "floor-positioning", "--model", "true", "--model-dtype", "bfloat16", "--episodes", "1"]) == 2
     assert "learned models only" in capsys.readouterr().err
+    assert main(["evaluate", "legged-navigation", "--model", str(trained / "m"), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "trained on 'floor-positioning', not 'legged-navigation'" in err and "voila train legged-navigation" in err
 
 
 def test_evaluate_plans_with_a_learned_model_in_worker_processes(trained):

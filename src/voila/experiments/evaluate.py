@@ -75,7 +75,12 @@ def resolve_world_model(problem: Problem, model: str, device: str = "cpu", dtype
     if not Path(model).is_dir():
         raise FileNotFoundError(f"--model must be 'true' or a trained model's directory; {model!r} is neither")
     from voila.learning import load_world_model
+    from voila.learning.world_model import read_model_meta
 
+    trained_on = read_model_meta(model).get("problem")
+    if trained_on != problem.name:
+        raise ValueError(f"the model in {model} was trained on {trained_on!r}, not {problem.name!r}; "
+                         f"train one on {problem.name} data with `voila train {problem.name} --data DIR --out DIR`")
     return load_world_model(model, device=device, dtype=dtype)
 
 

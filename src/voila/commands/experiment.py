@@ -1,5 +1,7 @@
 """``voila experiment``: collect -> train -> evaluate on a problem, beside the perfect model."""
 
+from pathlib import Path
+
 from voila.belief import FilterConfig
 from voila.commands.evaluate import add_simulations_option, apply_threads, planner_options_of
 from voila.commands.ray_options import add_ray_option, episode_runner
@@ -65,4 +67,5 @@ def run(args) -> None:
     apply_threads(args)
     results = run_experiment(config_from(args, args.problem), args.out, runner=episode_runner(args))
     print(results["markdown"])
-    print(f"results in {args.out}/results.json, results.csv, results.md; figures belief_evolution.png, learning_curves.png")
+    figures = sorted(path.name for path in Path(args.out).glob("*.png"))
+    print(f"results in {args.out}/results.json, results.csv, results.md; figures {', '.join(figures)}")

@@ -51,6 +51,10 @@ def bench_samplers(models: dict[str, LearnedWorldModel], batch_sizes: tuple[int,
                    warmup: int = 2, repeats: int = 5, seed: int = 0) -> dict:
     """Samples per second of f_T, f_Z and their diffusion samplers, for each dtype in ``models``.
 
+    What the planner calls is timed: f_Z's latent samples (``sample_latents``; an image model's
+    z, never decoded) and l on latents (``latent_log_likelihood``); for vector observations the
+    latent is the observation itself.
+
     ``models``: ``{"float32": model, "bfloat16": model_bf16}`` (the same weights). Returns
     ``{"rows": [...], **headline}`` where the headline keys (``transition_distilled_samples_per_s``
     etc.) are for the largest batch in float32, and ``*_bfloat16`` the same in bfloat16.
@@ -67,14 +71,15 @@ def bench_samplers(models: dict[str, LearnedWorldModel], batch_sizes: tuple[int,
             diff = model.with_sampler("diffusion", ode_steps)
             with unchecked():
                 row = {"batch_size": B, "dtype": dtype_name, "ode_steps": ode_steps}
-                for kind, f in (("transition", "sample_next_states"), ("observation", "sample_observations")):
+                for kind, f in (("transition", "sample_next_states"), ("observation", "sample_latents")):
                     t_dist = _time(lambda: getattr(model, f)(s, a, g), warmup, repeats, sync)
                     t_diff = _time(lambda: getattr(diff, f)(s, a, g), 1, max(1, repeats // 2), sync)
                     row[f"{kind}_distilled_samples_per_s"] = B / t_dist
                     row[f"{kind}_diffusion_samples_per_s"] = B / t_diff
                     row[f"{kind}_speedup"] = t_diff / t_dist
-                o = model.sample_observations(s, a, g)
-                row["likelihood_evals_per_s"] = B / _time(lambda: model.log_likelihood(s, a, o), warmup, repeats, sync)
+                x = model.sample_latents(s, a, g)
+                row["likelihood_evals_per_s"] = B / _time(lambda: model.latent_log_likelihood(s, a, x), warmup,
+                                                          repeats, sync)
             rows.append(row)
     out = {"rows": rows, "batch_size": max(batch_sizes), "ode_steps": ode_steps, "device": str(dev),
            "torch_threads": torch.get_num_threads(), "timing": f"median of {repeats} after {warmup} warm-up calls"}

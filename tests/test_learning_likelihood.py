@@ -146,3 +146,27 @@ def test_trained_l_ranks_the_true_state_first_for_each_observation(residual, tmp
     print(f"state ranking (residual={residual}): top-1 {acc:.3f}, exact {acc_exact:.3f}, chance {1 / K:.3f}")
     # chance is 1/32: 6 +- 2.5 of 200 hits; 0.5 is 38 standard deviations above it
     assert acc > 0.5 and acc > acc_exact - 0.25, (acc, acc_exact)
+
+
+def test_a_whitened_residual_has_unit_covariance_where_the_dimensions_are_correlated():
+    from voila.learning.distill import DistilledSampler
+
+    g = torch.Generator().manual_seed(0)
+    n, X = 20000, 3
+    s, a = torch.randn(n, 2, generator=g), torch.zeros(n, dtype=torch.long)
+    mix = torch.tensor([[1.0, 0.0, 0.0], [0.9, 0.3, 0.0], [0.9, 0.1, 0.2]])  # one shared direction, like brightness
+    x = torch.randn(n, X, generator=g) @ mix.T * 0.1  # f_Z below outputs 0: x is the residual
+    f_z = DistilledSampler(2, X, 1, width=16, num_layers=2)
+    torch.nn.init.zeros_(f_z.net.body[-1].weight)
+    torch.nn.init.zeros_(f_z.net.body[-1].bias)
+    for whiten in (False, True):
+        m = LikelihoodModel(2, X, 1, width=16, num_layers=2, whiten=whiten)
+        m.set_observation_sampler(f_z)
+        m.obs_norm.fit(x)
+        m.fit_residual_scale(s, a, x)
+        r = m._residual(x - m.mu(s, a))
+        cov = torch.cov(r.T)
+        if whiten:
+            assert torch.allclose(cov, torch.eye(X), atol=0.08)
+        else:  # scaled per dimension: unit variances, the correlation left in
+            assert torch.allclose(cov.diagonal(), torch.ones(X), atol=0.08) and float(cov[0, 1]) > 0.8

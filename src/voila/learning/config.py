@@ -73,6 +73,7 @@ class TrainConfig:
     distill_target_batch: int = 16384  # rows per batched ODE solve
     likelihood_directions: str = "both"  # InfoNCE normalisation: "observations" (paper), "states", "both"
     likelihood_residual: bool = True  # l also sees r = (x - f_Z(s', a, 0)) / sigma_r, plus q * r^2 (see likelihood.py)
+    likelihood_whiten: bool = False  # whiten l's residual with its robust full covariance instead of scaling each dimension (correlated latents, e.g. an image's brightness)
     likelihood_group: int = 8  # likelihood batches: B / group anchors, each with group - 1 near neighbours (1 = random)
     likelihood_neighbours: int = 32  # the near neighbours (in normalised s') a group draws from
     holdout_fraction: float = 0.05  # episodes held out for `voila assess`

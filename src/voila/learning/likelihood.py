@@ -38,6 +38,9 @@ class LikelihoodModel(nn.Module):
     against the observation sampler's noise-free output ``mu = f_Z(s', a, omega_Z = 0)`` (plus the
     observation mean the sampler is centred on, ``regression.py``),
     sigma_r its robust (MAD) spread on the training data, q > 0 learned (initially 1), nu = 4.
+    With ``whiten``, ``r = W (x - mu)`` instead, W the inverse Cholesky factor of the residuals'
+    covariance (each dimension winsorised at 4 sigma_r): correlated
+    dimensions, such as the direction an image's brightness moves its latent, then count once.
     The residual is a preconditioning: a Student-t around f_Z's output is representable
     exactly from the first step, so InfoNCE only learns corrections and l is as sharp as the
     data's noise (an MLP on raw normalised o must learn slopes of ~1/sigma from contrast alone).
@@ -50,9 +53,12 @@ class LikelihoodModel(nn.Module):
     """
 
     def __init__(self, state_dim: int, obs_dim: int, num_actions: int, width: int = 256, num_layers: int = 3,
-                 residual: bool = True):
+                 residual: bool = True, whiten: bool = False):
         super().__init__()
         self.state_dim, self.obs_dim, self.num_actions, self.residual = state_dim, obs_dim, num_actions, residual
+        self.whiten = whiten
+        if whiten:  # r = W (x - mu): W the inverse Cholesky factor of the residuals' robust covariance
+            self.register_buffer("resid_whitener", torch.eye(obs_dim))
         self.state_norm = Normalizer(state_dim)
         self.obs_norm = Normalizer(obs_dim)  # of x
         self.register_buffer("resid_std", torch.ones(obs_dim))  # sigma_r
@@ -77,6 +83,12 @@ class LikelihoodModel(nn.Module):
                        for i in range(0, x.shape[0], chunk)])
         mad = 1.4826 * (r - r.median(dim=0).values).abs().median(dim=0).values
         self.resid_std.copy_(mad.clamp_min(1e-6 * self.obs_norm.std.max()))
+        if self.whiten:  # covariance of the residuals winsorised at 4 sigma_r (the rare big misses bounded)
+            centre = r.median(dim=0).values
+            bound = 4 * self.resid_std
+            clipped = centre + torch.maximum(torch.minimum(r - centre, bound), -bound)
+            cov = torch.cov(clipped.T.double()) + 1e-6 * torch.diag(self.resid_std.double() ** 2)
+            self.resid_whitener.copy_(torch.linalg.inv(torch.linalg.cholesky(cov)).to(torch.float32))
 
     def mu(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """The observation sampler's output at omega_Z = 0 in raw units (``f_Z(s', a, 0)``, plus
@@ -89,6 +101,10 @@ class LikelihoodModel(nn.Module):
             zero = torch.zeros(s.shape[0], self.obs_dim, device=s.device)
             out = f.x_norm.inverse(f.forward_normalized(f.cond_norm(s.to(torch.float32)), a, zero))
             return out if mean is None else out + mean(s, a)
+
+    def _residual(self, d: torch.Tensor) -> torch.Tensor:
+        """r from ``d = x - mu [..., X]``: ``d / sigma_r``, or ``W d`` whitened."""
+        return d @ self.resid_whitener.T if self.whiten else d / self.resid_std
 
     def _weights(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         w = self.net.inp.weight
@@ -117,7 +133,7 @@ class LikelihoodModel(nn.Module):
         s_n = self.state_norm(s.to(torch.float32))
         x = x.to(torch.float32)
         h = self._state_part(s_n, a) + self._obs_part(self.obs_norm(x))
-        r = (x - self.mu(s, a)) / self.resid_std if self.residual else None
+        r = self._residual(x - self.mu(s, a)) if self.residual else None
         return self._head(h, r)
 
     def pair_logits(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -125,12 +141,13 @@ class LikelihoodModel(nn.Module):
         s_n = self.state_norm(s.to(torch.float32))
         x = x.to(torch.float32)
         h = self._state_part(s_n, a)[:, None, :] + self._obs_part(self.obs_norm(x))[None, :, :]
-        r = (x[None, :, :] - self.mu(s, a)[:, None, :]) / self.resid_std if self.residual else None
+        r = self._residual(x[None, :, :] - self.mu(s, a)[:, None, :]) if self.residual else None
         return self._head(h, r)
 
     def config(self) -> dict:
         return {"state_dim": self.state_dim, "obs_dim": self.obs_dim, "num_actions": self.num_actions,
-                "width": self.net.width, "num_layers": self.net.num_layers, "residual": self.residual}
+                "width": self.net.width, "num_layers": self.net.num_layers, "residual": self.residual,
+                "whiten": self.whiten}
 
 
 @torch.no_grad()

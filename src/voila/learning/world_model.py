@@ -169,7 +169,8 @@ def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
         c["observation_mean"] = MeanRegressor(S_o, x_o, A, mc.width, mc.num_layers, **ff)
     c["observation_diffusion"] = DiffusionSampler(S_o, x_o, A, od.width, od.num_layers, cfg.time_dim, **ff)
     c["observation_distilled"] = DistilledSampler(S_o, x_o, A, of.width, of.num_layers, **ff)
-    c["likelihood"] = LikelihoodModel(S_o, x_o, A, lc.width, lc.num_layers, residual=cfg.likelihood_residual)
+    c["likelihood"] = LikelihoodModel(S_o, x_o, A, lc.width, lc.num_layers, residual=cfg.likelihood_residual,
+                                      whiten=cfg.likelihood_whiten)
     c["likelihood"].set_observation_sampler(c["observation_distilled"], c.get("observation_mean"))
     return c
 

@@ -532,29 +532,24 @@ def route_length(states: torch.Tensor, rounds: int = 3) -> torch.Tensor:
     and this is its exact minimiser in one point with the others fixed).
     """
     x, y = states[:, 0], states[:, 1]
-    walls = states[:, 6:10]
+    x_a, g_a, x_b, g_b = states[:, 6:10].unbind(dim=1)
     half = GAP_WIDTH / 2 - ROBOT_RADIUS
-    plane = walls[:, [0, 2]]  # [B, 2]: xA, xB
-    gap = walls[:, [1, 3]]  # [B, 2]: gA, gB
-    ahead = x[:, None] < plane  # [B, 2]: the robot has this wall still to cross
-    goal_x = torch.full_like(x, GOAL_CENTRE[0])
-    goal_y = torch.full_like(y, GOAL_CENTRE[1])
+    goal_x, goal_y = torch.full_like(x, GOAL_CENTRE[0]), torch.full_like(y, GOAL_CENTRE[1])
     # waypoints: start, crossing of A, crossing of B, goal centre; a wall not ahead sits at the start
-    cross_x = select(ahead, plane, x[:, None].expand_as(plane))
-    cross_y = select(ahead, gap, y[:, None].expand_as(gap))
+    ahead_a, ahead_b = x < x_a, x < x_b
+    cx_a, cx_b = select(ahead_a, x_a, x), select(ahead_b, x_b, x)
+    cy_a, cy_b = select(ahead_a, g_a, y), select(ahead_b, g_b, y)
+
+    def crossing(before_x, before_y, cross_x, after_x, after_y, gap, ahead):
+        share = ((cross_x - before_x).abs() / (after_x - before_x).abs().clamp(min=1e-6)).clamp(0, 1)
+        line_y = before_y + share * (after_y - before_y)
+        return select(ahead, torch.minimum(torch.maximum(line_y, gap - half), gap + half), y)
+
     for _ in range(rounds):
-        for k in range(2):
-            before_x, before_y = (x, y) if k == 0 else (cross_x[:, 0], cross_y[:, 0])
-            after_x, after_y = (cross_x[:, 1], cross_y[:, 1]) if k == 0 else (goal_x, goal_y)
-            span = (after_x - before_x).abs().clamp(min=1e-6)
-            share = ((cross_x[:, k] - before_x).abs() / span).clamp(0, 1)
-            line_y = before_y + share * (after_y - before_y)
-            clamped = torch.minimum(torch.maximum(line_y, gap[:, k] - half), gap[:, k] + half)
-            cross_y = cross_y.clone()
-            cross_y[:, k] = select(ahead[:, k], clamped, y)
-    px = torch.stack([x, cross_x[:, 0], cross_x[:, 1], goal_x], dim=1)
-    py = torch.stack([y, cross_y[:, 0], cross_y[:, 1], goal_y], dim=1)
-    legs = torch.hypot(px[:, 1:] - px[:, :-1], py[:, 1:] - py[:, :-1]).sum(dim=1)
+        cy_a = crossing(x, y, cx_a, cx_b, cy_b, g_a, ahead_a)
+        cy_b = crossing(cx_a, cy_a, cx_b, goal_x, goal_y, g_b, ahead_b)
+    legs = (torch.hypot(cx_a - x, cy_a - y) + torch.hypot(cx_b - cx_a, cy_b - cy_a)
+            + torch.hypot(goal_x - cx_b, goal_y - cy_b))
     return (legs - GOAL_RADIUS).clamp(min=0)
 
 

@@ -183,3 +183,87 @@ def test_a_composite_model_takes_transitions_from_one_model_and_observations_fro
     assert belief.info["ess"] == pytest.approx(64.0)
     with pytest.raises(ValueError, match="disagree"):
         CompositeWorldModel(fp, voila.make("legged-navigation").true_model)
+
+
+class SharpSensorWorld(voila.WorldModel):
+    """A 2-D state the actions do not move, read with N(0, r^2) noise: with a prior of sd 1 the
+    posterior of one reading o is N(o / (1 + r^2), r^2 / (1 + r^2)) per dimension."""
+
+    state_dim, obs_shape, num_actions = 2, (2,), 1
+
+    def __init__(self, r: float):
+        self.r = r
+
+    def sample_next_states(self, states, actions, generator=None):
+        return states.clone()
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return next_states + self.r * torch.randn(next_states.shape, generator=generator, dtype=next_states.dtype)
+
+    def log_likelihood(self, next_states, actions, observations):
+        return -0.5 * (((observations - next_states) / self.r) ** 2).sum(dim=1)
+
+
+def _sharp_posterior(seed: int, max_stages: int, r: float = 0.01):
+    """Prior N(0, I) over 2,000 particles, one reading of a state drawn from it: the belief's mean
+    error and sd, both in units of r, and its info."""
+    g = torch.Generator().manual_seed(seed)
+    world = SharpSensorWorld(r)
+    truth = 0.5 * torch.randn(1, 2, generator=g, dtype=torch.float64)
+    o = world.sample_observations(truth, None, generator=g)[0]
+    prior = ParticleBelief(torch.randn(2000, 2, generator=g, dtype=torch.float64))
+    belief = prior.observe(world, 0, o, FilterConfig(max_stages=max_stages, roughening=0.0), generator=g)
+    w = belief.weights[:, None]
+    mean = (w * belief.particles).sum(dim=0)
+    sd = (w * (belief.particles - mean) ** 2).sum(dim=0).sqrt()
+    return float(((mean - o / (1 + r * r)) / r).abs().max()), sd / r, belief.info
+
+
+def test_progressive_correction_finds_a_sensor_posterior_that_plain_sir_misses():
+    """A sensor 100x sharper than the prior: plain SIR keeps the one or two particles nearest the
+    reading (mean errors of several r, sd anywhere in 0-4 r over these seeds); tempered stages
+    with Liu-West moves put the mean within 0.3 r and the sd within 15% of the exact posterior's."""
+    plain = [_sharp_posterior(seed, 0) for seed in range(8)]
+    staged = [_sharp_posterior(seed, 40) for seed in range(8)]
+    assert max(error for error, _, _ in plain) > 2.0
+    assert all(info["stages"] == 0 and info["ess"] < 20 for _, _, info in plain)
+    for error, sd, info in staged:
+        assert error < 0.3
+        assert bool(((sd > 0.85) & (sd < 1.15)).all()), sd
+        assert 1 <= info["stages"] < 40 and info["ess"] > 1000
+
+
+def test_progressive_correction_leaves_a_mild_update_alone(problem):
+    """Where the full likelihood keeps the ESS above the threshold, no stage runs and the update is
+    the plain SIR one, draw for draw."""
+    belief = problem.initial_belief(2000, generator=torch.Generator().manual_seed(0))
+    obs = problem.true_model.sample_observations(belief.particles[:1], torch.tensor([4]),
+                                                 generator=torch.Generator().manual_seed(1))[0]
+    mild = FilterConfig(lam=1e4)  # a flat likelihood: ESS near N
+    plain = belief.update(problem.true_model, 4, obs, mild, generator=torch.Generator().manual_seed(2))
+    staged = belief.update(problem.true_model, 4, obs, FilterConfig(lam=1e4, max_stages=10),
+                           generator=torch.Generator().manual_seed(2))
+    assert staged.info["stages"] == 0
+    assert torch.equal(plain.particles, staged.particles) and torch.equal(plain.log_weights, staged.log_weights)
+
+
+def test_liu_west_move_keeps_mean_and_variance_and_static_dimensions():
+    from voila.belief import liu_west_move
+
+    g = torch.Generator().manual_seed(0)
+    particles = torch.cat([torch.randn(20000, 2, generator=g, dtype=torch.float64) * torch.tensor([1.0, 3.0]),
+                           torch.randint(0, 2, (20000, 1), generator=g).double()], dim=1)
+    uniform = torch.full((20000,), -math.log(20000), dtype=torch.float64)
+    moved = liu_west_move(particles, uniform, 0.5, ("continuous", "parameter", "static"), g)
+    assert set(moved[:, 2].tolist()) <= {0.0, 1.0}  # a static dimension is only resampled
+    torch.testing.assert_close(moved[:, :2].mean(dim=0), torch.zeros(2, dtype=torch.float64), atol=0.06, rtol=0)
+    torch.testing.assert_close(moved[:, :2].std(dim=0), torch.tensor([1.0, 3.0], dtype=torch.float64), atol=0, rtol=0.03)
+    assert float((moved[:, 0] - particles[:, 0]).abs().mean()) > 0.1  # and the particles did move
+
+
+@pytest.mark.parametrize("field, value, message", [("max_stages", -1, "max_stages"),
+                                                   ("stage_bandwidth", 1.0, "stage_bandwidth"),
+                                                   ("stage_bandwidth", 0.0, "stage_bandwidth")])
+def test_filter_config_rejects_bad_progressive_settings(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        FilterConfig(**{field: value})

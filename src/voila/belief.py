@@ -17,6 +17,20 @@
    sharp sensor has collapsed the belief onto one value the range-scaled jitter is zero, and
    without this the belief over the constant could never move again.
 
+Progressive correction (``max_stages > 0``; Musso, Oudjane and Le Gland 2001): where the full
+likelihood would leave the effective sample size below ``resample_threshold * N`` (a sensor far
+sharper than the spread of the predicted particles, so that one particle, rarely near the truth,
+takes all the weight), the likelihood is applied in tempered stages instead. Each stage applies
+the largest share delta of the remaining exponent 1/lambda that keeps the ESS at the threshold
+(found by bisection), resamples, moves the particles by a Liu-West kernel and scores them
+afresh; the particles climb towards the likelihood's peak stage by stage. The kernel (Liu and
+West 2001) shrinks each jittered dimension towards its weighted mean and adds Gaussian noise,
+x <- a x + (1 - a) mean + h sd eps with a = sqrt(1 - h^2), h = ``stage_bandwidth``: it keeps the
+weighted mean and variance, so dimensions the sensor does not see (a box out of view) neither
+drift nor widen from stage to stage, as the range-scaled roughening would make them. Whatever is left after ``max_stages`` stages
+is applied at once, so the final weights are always the full posterior weights of the particles
+the stages arrived at. Each stage costs one likelihood evaluation of the N particles.
+
 Recovery: if after reweighting no particle has a finite weight (every log-likelihood is -inf or
 NaN: the observation is impossible under every particle), the filter keeps the predicted
 particles with their prior weights (the observation is ignored for this step) and reports
@@ -42,6 +56,14 @@ class FilterConfig:
     resample_threshold: float = 0.5  # resample when ESS < threshold * N
     roughening: float = 0.2  # K of the post-resampling jitter K * range * N^(-1/S); 0 disables
     parameter_jitter: float = 0.0  # sd added to "parameter" dimensions after resampling, in their units
+    max_stages: int = 0  # progressive correction: at most this many tempered stages where the full likelihood would collapse the ESS (0: plain SIR)
+    stage_bandwidth: float = 0.3  # h of the Liu-West move after each stage: noise sd h x the weighted sd, in (0, 1)
+
+    def __post_init__(self):
+        if self.max_stages < 0:
+            raise ValueError(f"max_stages must be >= 0 (0: plain SIR), got {self.max_stages}")
+        if not 0 < self.stage_bandwidth < 1:
+            raise ValueError(f"stage_bandwidth must be in (0, 1), got {self.stage_bandwidth}")
 
 
 class ParticleBelief:
@@ -172,26 +194,83 @@ class ParticleBelief:
         # encoded once (WorldModel.encode_observations), then scored against every particle
         latent = world_model.encode_observations(observation.to(self.particles.device), actions[:1])
         latents = latent.expand(n, *latent.shape[1:])
-        log_lik = world_model.latent_log_likelihood(predicted, actions, latents).to(self.log_weights.dtype)
-        log_lik = torch.nan_to_num(log_lik, nan=-math.inf, posinf=torch.finfo(log_lik.dtype).max, neginf=-math.inf)
+        log_lik = _scores(world_model, predicted, actions, latents, self.log_weights.dtype)
         max_log_likelihood = float(log_lik.max())
-        finite = torch.isfinite(log_lik)
-        if bool(finite.any()):  # weights are shift-invariant: centring keeps large log-likelihoods exact
-            log_lik = log_lik - log_lik[finite].max()
-        log_weights = self.log_weights + log_lik / config.lam
-        total = torch.logsumexp(log_weights, dim=0)
-        recovered = not bool(torch.isfinite(total))
-        log_weights = self.log_weights if recovered else log_weights - total
-        ess = float(1.0 / (log_weights.exp() ** 2).sum())
-        resampled = ess < config.resample_threshold * n
+        log_lik = _centred(log_lik)
+        log_weights = _normalised(self.log_weights + log_lik / config.lam)
+        recovered = not bool(torch.isfinite(log_weights).any())
+        log_weights = self.log_weights if recovered else log_weights
+        ess = _ess(log_weights)
+        stages, target = 0, config.resample_threshold * n
+        if config.max_stages > 0 and not recovered and ess < target:
+            predicted, log_weights, stages = self._progressive(
+                world_model, predicted, actions, latents, log_lik, config, target, generator)
+            ess = _ess(log_weights)
+        resampled = ess < target
         if resampled:
-            predicted = predicted[systematic_resample(log_weights, n, generator)]
-            if config.roughening > 0 or config.parameter_jitter > 0:
-                predicted = roughen(predicted, config.roughening, self.state_kinds, generator,
-                                    config.parameter_jitter)
+            predicted = self._move(predicted, log_weights, config, generator)
             log_weights = torch.full_like(log_weights, -math.log(n))
-        info = {"ess": ess, "resampled": resampled, "recovered": recovered, "max_log_likelihood": max_log_likelihood}
+        info = {"ess": ess, "resampled": resampled, "recovered": recovered, "max_log_likelihood": max_log_likelihood,
+                "stages": stages}
         return ParticleBelief(predicted, log_weights, info, self.state_kinds)
+
+    def _move(self, particles, log_weights, config, generator) -> torch.Tensor:
+        """Resample ``particles [N, S]`` by ``log_weights [N]``, then roughen: ``-> [N, S]``."""
+        particles = particles[systematic_resample(log_weights, particles.shape[0], generator)]
+        if config.roughening > 0 or config.parameter_jitter > 0:
+            particles = roughen(particles, config.roughening, self.state_kinds, generator, config.parameter_jitter)
+        return particles
+
+    def _progressive(self, world_model, particles, actions, latents, log_lik, config, target, generator):
+        """Progressive correction (module docstring) of ``particles [N, S]`` with centred
+        ``log_lik [N]``: ``-> (particles [N, S], normalised log-weights [N], stages run)``."""
+        log_weights, remaining = self.log_weights, 1.0  # share of log_lik / lambda still to apply
+        for stage in range(config.max_stages):
+            step = log_lik / config.lam
+            if _ess(_normalised(log_weights + remaining * step)) >= target:
+                break
+            low, high = 0.0, remaining  # ESS(low) >= target > ESS(high)
+            for _ in range(30):
+                middle = 0.5 * (low + high)
+                low, high = (middle, high) if _ess(_normalised(log_weights + middle * step)) >= target else (low, middle)
+            delta = max(low, 1e-3 * remaining)  # at least a little progress where one step drops below target
+            particles = liu_west_move(particles, _normalised(log_weights + delta * step), config.stage_bandwidth,
+                                      self.state_kinds, generator)
+            log_weights = torch.full_like(log_weights, -math.log(particles.shape[0]))
+            remaining -= delta
+            log_lik = _centred(_scores(world_model, particles, actions, latents, log_weights.dtype))
+        else:
+            stage = config.max_stages
+        final = _normalised(log_weights + remaining * log_lik / config.lam)
+        if not bool(torch.isfinite(final).any()):  # every moved particle impossible: keep the last stage's
+            final = log_weights
+        return particles, final, stage
+
+
+def _scores(world_model, particles, actions, latents, dtype) -> torch.Tensor:
+    """The model's log-likelihoods of ``latents`` under ``particles [N, S]`` in ``dtype``, NaN and
+    -inf as -inf: ``-> [N]``."""
+    log_lik = world_model.latent_log_likelihood(particles, actions, latents).to(dtype)
+    return torch.nan_to_num(log_lik, nan=-math.inf, posinf=torch.finfo(dtype).max, neginf=-math.inf)
+
+
+def _centred(log_lik: torch.Tensor) -> torch.Tensor:
+    """``log_lik [N]`` minus its largest finite entry (weights are shift-invariant; centring keeps
+    large log-likelihoods exact)."""
+    finite = torch.isfinite(log_lik)
+    return log_lik - log_lik[finite].max() if bool(finite.any()) else log_lik
+
+
+def _normalised(log_weights: torch.Tensor) -> torch.Tensor:
+    """``log_weights [N]`` minus their log-sum-exp; all -inf where no weight is positive."""
+    total = torch.logsumexp(log_weights, dim=0)
+    return log_weights - total if bool(torch.isfinite(total)) else torch.full_like(log_weights, -math.inf)
+
+
+def _ess(log_weights: torch.Tensor) -> float:
+    """Effective sample size 1 / sum_i w_i^2 of normalised ``log_weights [N]`` (0 if all are -inf)."""
+    squares = (log_weights.exp() ** 2).sum()
+    return float(1.0 / squares) if float(squares) > 0 else 0.0
 
 
 def roughen(particles: torch.Tensor, k: float, state_kinds: tuple[str, ...] | None = None,
@@ -208,6 +287,29 @@ def roughen(particles: torch.Tensor, k: float, state_kinds: tuple[str, ...] | No
     scale = torch.sqrt(scale**2 + (parameter_jitter * parameter) ** 2)
     noise = torch.randn(particles.shape, generator=generator, dtype=particles.dtype, device=particles.device)
     out = particles + scale * noise
+    angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
+    if angles:
+        out[:, angles] = wrap_angle(out[:, angles])
+    return out
+
+
+def liu_west_move(particles: torch.Tensor, log_weights: torch.Tensor, h: float,
+                  state_kinds: tuple[str, ...] | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Resample ``particles [N, S]`` by ``log_weights [N]`` (normalised), then move every jittered
+    dimension (``continuous``, ``angle``, ``parameter``) by the Liu-West kernel x <- a x + (1 - a)
+    mean + h sd eps, a = sqrt(1 - h^2), mean and sd the weighted ones before resampling (angles:
+    no shrinkage, noise h sd, wrapped): ``-> [N, S]``."""
+    n, dims = particles.shape
+    kinds = state_kinds or ("continuous",) * dims
+    weights = log_weights.exp().to(particles.dtype)[:, None]
+    mean = (weights * particles).sum(dim=0)
+    sd = (weights * (particles - mean) ** 2).sum(dim=0).sqrt()
+    moved = torch.tensor([kind in ("continuous", "angle", "parameter") for kind in kinds], device=particles.device)
+    shrunk = torch.tensor([kind in ("continuous", "parameter") for kind in kinds], device=particles.device)
+    a = torch.where(shrunk, math.sqrt(1 - h * h), 1.0).to(particles.dtype)
+    chosen = particles[systematic_resample(log_weights, n, generator)]
+    noise = torch.randn(chosen.shape, generator=generator, dtype=chosen.dtype, device=chosen.device)
+    out = a * chosen + (1 - a) * mean + (h * sd * moved.to(chosen.dtype)) * noise
     angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
     if angles:
         out[:, angles] = wrap_angle(out[:, angles])

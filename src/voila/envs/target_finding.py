@@ -479,7 +479,10 @@ def _spec():
         # asset coordinates: one of two locations (static); box coordinates: unknown continuous
         # constants the lidar refines (parameter: jittered by the filter, 3 cm, 1.5 lidar noise sd)
         state_kinds=("continuous",) * 6 + ("static",) * 2 + ("parameter",) * 4,
-        filter_options={"parameter_jitter": 0.03},
+        # 36 bins at 2 cm noise pin the pose and the boxes to centimetres, far inside the spread
+        # of 5,000 predicted particles over 12 dimensions: plain SIR leaves one particle, rarely
+        # near the truth; progressive correction climbs to the peak in 5-10 tempered stages
+        filter_options={"parameter_jitter": 0.03, "max_stages": 40},
         null_action=0,  # the lidar does not depend on the action
         action_names=ACTION_NAMES,
         world_variants={"default": {}, "reality": REALITY},

@@ -27,9 +27,16 @@ afresh; the particles climb towards the likelihood's peak stage by stage. The ke
 West 2001) shrinks each jittered dimension towards its weighted mean and adds Gaussian noise,
 x <- a x + (1 - a) mean + h sd eps with a = sqrt(1 - h^2), h = ``stage_bandwidth``: it keeps the
 weighted mean and variance, so dimensions the sensor does not see (a box out of view) neither
-drift nor widen from stage to stage, as the range-scaled roughening would make them. Whatever is left after ``max_stages`` stages
-is applied at once, so the final weights are always the full posterior weights of the particles
-the stages arrived at. Each stage costs one likelihood evaluation of the N particles.
+drift nor widen from stage to stage, as the range-scaled roughening would make them. Whatever
+is left after ``max_stages`` stages is applied at once, so the final weights are always the full
+posterior weights of the particles the stages arrived at. Each stage costs one likelihood
+evaluation of the N particles. The particles are then resampled, and their ``static`` and
+``categorical`` dimensions (which no kernel moves) take one Metropolis-Hastings step: each
+proposes the values of a random predicted particle (the update's prior over them) and keeps
+them with probability min(1, exp((l' - l) / lambda)). Without it, an early stage, scoring
+particles whose pose is still off, favours whichever hidden value best excuses the misfit (an
+asset where a wall should be), and the other value dies out for good although the full
+likelihood does not tell them apart; the step costs one more likelihood evaluation.
 
 Recovery: if after reweighting no particle has a finite weight (every log-likelihood is -inf or
 NaN: the observation is impossible under every particle), the filter keeps the predicted
@@ -194,37 +201,67 @@ class ParticleBelief:
         # encoded once (WorldModel.encode_observations), then scored against every particle
         latent = world_model.encode_observations(observation.to(self.particles.device), actions[:1])
         latents = latent.expand(n, *latent.shape[1:])
-        log_lik = _scores(world_model, predicted, actions, latents, self.log_weights.dtype)
-        max_log_likelihood = float(log_lik.max())
-        log_lik = _centred(log_lik)
+        scores = _scores(world_model, predicted, actions, latents, self.log_weights.dtype)
+        max_log_likelihood = float(scores.max())
+        log_lik = _centred(scores)
         log_weights = _normalised(self.log_weights + log_lik / config.lam)
         recovered = not bool(torch.isfinite(log_weights).any())
         log_weights = self.log_weights if recovered else log_weights
         ess = _ess(log_weights)
         stages, target = 0, config.resample_threshold * n
         if config.max_stages > 0 and not recovered and ess < target:
-            predicted, log_weights, stages = self._progressive(
-                world_model, predicted, actions, latents, log_lik, config, target, generator)
+            staged, log_weights, stages, scores = self._progressive(
+                world_model, predicted, actions, latents, scores, config, target, generator)
             ess = _ess(log_weights)
-        resampled = ess < target
-        if resampled:
-            predicted = self._move(predicted, log_weights, config, generator)
+            chosen = systematic_resample(log_weights, n, generator)
+            staged = self._static_move(world_model, staged[chosen], scores[chosen], predicted, actions, latents,
+                                       config.lam, generator)
+            predicted, resampled = self._roughened(staged, config, generator), True
             log_weights = torch.full_like(log_weights, -math.log(n))
+        else:
+            resampled = ess < target
+            if resampled:
+                predicted = self._move(predicted, log_weights, config, generator)
+                log_weights = torch.full_like(log_weights, -math.log(n))
         info = {"ess": ess, "resampled": resampled, "recovered": recovered, "max_log_likelihood": max_log_likelihood,
                 "stages": stages}
         return ParticleBelief(predicted, log_weights, info, self.state_kinds)
 
     def _move(self, particles, log_weights, config, generator) -> torch.Tensor:
         """Resample ``particles [N, S]`` by ``log_weights [N]``, then roughen: ``-> [N, S]``."""
-        particles = particles[systematic_resample(log_weights, particles.shape[0], generator)]
+        return self._roughened(particles[systematic_resample(log_weights, particles.shape[0], generator)], config,
+                               generator)
+
+    def _roughened(self, particles, config, generator) -> torch.Tensor:
         if config.roughening > 0 or config.parameter_jitter > 0:
             particles = roughen(particles, config.roughening, self.state_kinds, generator, config.parameter_jitter)
         return particles
 
-    def _progressive(self, world_model, particles, actions, latents, log_lik, config, target, generator):
-        """Progressive correction (module docstring) of ``particles [N, S]`` with centred
-        ``log_lik [N]``: ``-> (particles [N, S], normalised log-weights [N], stages run)``."""
+    def _static_move(self, world_model, particles, scores, donors, actions, latents, lam, generator) -> torch.Tensor:
+        """One Metropolis-Hastings step on the ``static`` and ``categorical`` dimensions of
+        ``particles [N, S]`` (log-likelihoods ``scores [N]``), against the posterior of the update
+        (module docstring): each proposes the values of a random particle of ``donors [N, S]`` (the
+        update's predicted particles, whose static values are the update's prior) and keeps them
+        with probability min(1, exp((l' - l) / lambda)). ``-> [N, S]``"""
+        kinds = self.state_kinds or ()
+        fixed = [j for j, kind in enumerate(kinds) if kind in ("static", "categorical")]
+        if not fixed:
+            return particles
+        n = particles.shape[0]
+        donor = torch.randint(donors.shape[0], (n,), generator=generator, device=particles.device)
+        proposed = particles.clone()
+        proposed[:, fixed] = donors[donor][:, fixed]
+        proposed_scores = _scores(world_model, proposed, actions, latents, scores.dtype)
+        log_u = torch.log(torch.rand(n, generator=generator, device=particles.device, dtype=scores.dtype))
+        accept = log_u < torch.nan_to_num((proposed_scores - scores) / lam, nan=-math.inf)
+        return torch.where(accept[:, None], proposed, particles)
+
+    def _progressive(self, world_model, particles, actions, latents, scores, config, target, generator):
+        """Progressive correction (module docstring) of ``particles [N, S]`` with log-likelihoods
+        ``scores [N]``: ``-> (particles [N, S], normalised log-weights [N], stages run, the
+        particles' log-likelihoods [N])``."""
         log_weights, remaining = self.log_weights, 1.0  # share of log_lik / lambda still to apply
+        log_lik = _centred(scores)
         for stage in range(config.max_stages):
             step = log_lik / config.lam
             if _ess(_normalised(log_weights + remaining * step)) >= target:
@@ -238,13 +275,14 @@ class ParticleBelief:
                                       self.state_kinds, generator)
             log_weights = torch.full_like(log_weights, -math.log(particles.shape[0]))
             remaining -= delta
-            log_lik = _centred(_scores(world_model, particles, actions, latents, log_weights.dtype))
+            scores = _scores(world_model, particles, actions, latents, log_weights.dtype)
+            log_lik = _centred(scores)
         else:
             stage = config.max_stages
         final = _normalised(log_weights + remaining * log_lik / config.lam)
         if not bool(torch.isfinite(final).any()):  # every moved particle impossible: keep the last stage's
             final = log_weights
-        return particles, final, stage
+        return particles, final, stage, scores
 
 
 def _scores(world_model, particles, actions, latents, dtype) -> torch.Tensor:

@@ -267,3 +267,33 @@ def test_liu_west_move_keeps_mean_and_variance_and_static_dimensions():
 def test_filter_config_rejects_bad_progressive_settings(field, value, message):
     with pytest.raises(ValueError, match=message):
         FilterConfig(**{field: value})
+
+
+class FlaggedSharpSensorWorld(SharpSensorWorld):
+    """SharpSensorWorld with a third, static dimension (a 0/1 flag) that nothing observes."""
+
+    state_dim = 3
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return super().sample_observations(next_states[:, :2], actions, generator)
+
+    def log_likelihood(self, next_states, actions, observations):
+        return super().log_likelihood(next_states[:, :2], actions, observations)
+
+
+def test_progressive_correction_keeps_the_prior_of_an_unobserved_static_dimension():
+    """A flag the sensor never sees keeps its prior share through the stages (the exact posterior):
+    the stages' resampling alone leaves it 0.06-0.22 off the prior's for half of these seeds
+    (descendants of a few particles); the Metropolis-Hastings step on static dimensions brings
+    every seed within 0.04 (3.6 sd of a resampling of 2,000 particles)."""
+    world = FlaggedSharpSensorWorld(0.01)
+    for seed in range(8):
+        g = torch.Generator().manual_seed(seed)
+        flags = (torch.rand(2000, 1, generator=g) < 0.5).double()
+        prior = ParticleBelief(torch.cat([torch.randn(2000, 2, generator=g, dtype=torch.float64), flags], dim=1),
+                               state_kinds=("continuous", "continuous", "static"))
+        o = world.sample_observations(0.5 * torch.randn(1, 3, generator=g, dtype=torch.float64), None, generator=g)[0]
+        belief = prior.observe(world, 0, o, FilterConfig(max_stages=40, roughening=0.0), generator=g)
+        assert belief.info["stages"] >= 1
+        assert set(belief.particles[:, 2].tolist()) <= {0.0, 1.0}
+        assert abs(float(belief.weights[belief.particles[:, 2] > 0.5].sum()) - float(flags.mean())) < 0.04

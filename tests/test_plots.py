@@ -47,3 +47,23 @@ def test_belief_figure_shows_image_observations():
     assert len(shown) == result.num_steps + 1  # o_0 .. o_T, one beside each panel
     assert all(image.get_array().shape == (32, 32, 3) for image in shown)
     plt.close(figure)
+
+
+def test_belief_figure_draws_further_particle_clouds_and_the_observation():
+    """TargetFinding's panels: the robot's, the asset's and both boxes' particles, and the lidar's
+    36 rays from the true pose, as long as the readings."""
+    problem = voila.make("target-finding")
+    belief = problem.initial_belief(100, generator=torch.Generator().manual_seed(0))
+    planner = voila.GreedyPlanner(problem.task, problem.true_model)
+    result = voila.run_episode(problem, planner, problem.true_model, belief, seed=1, max_steps=2, record_particles=True)
+    figure = belief_figure(problem, result)
+    ax = figure.axes[0]
+    labels = {c.get_label() for c in ax.collections}
+    assert {"belief: asset", "belief: box 1 centre", "belief: box 2 centre"} <= labels
+    rays = [line for line in ax.get_lines() if line.get_color() == "tab:red"]
+    assert len(rays) == 36
+    x, y = result.steps[0].state[:2]
+    lengths = sorted(float(((line.get_xdata()[1] - x) ** 2 + (line.get_ydata()[1] - y) ** 2) ** 0.5) for line in rays)
+    expected = sorted(2.0 * r for r in result.initial_observation)
+    assert lengths == pytest.approx(expected, abs=1e-6)
+    plt.close(figure)

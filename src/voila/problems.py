@@ -16,7 +16,7 @@ split).
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -87,6 +87,8 @@ class ProblemSpec:
     observation_twin: Callable[[torch.Tensor], torch.Tensor] | None = None  # states [M, S] -> states no observation tells apart from them (where the simulator's likelihood agrees), for assess's likelihood calibration
     paper_columns: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(default_factory=dict)  # split -> column -> row
     plot_dims: tuple[int, int] = (0, 1)  # the state dimensions drawn as (x, y) in belief figures
+    plot_more_dims: tuple[tuple[int, int, str], ...] = ()  # further (x dim, y dim, label) whose particles belief figures draw in the same axes (TargetFinding: the asset, the box centres)
+    draw_observation: Callable[[Any, Problem, Sequence[float], Sequence[float]], None] | None = None  # (axis, problem, s_t, o_t): draws o_t as seen from the true state on a belief panel (TargetFinding: the lidar's rays)
     draw_world: Callable[[Any, Problem], None] | None = None  # draws the world on a matplotlib axis (labelled artists enter the legend)
     belief_caption: Callable[[Problem, torch.Tensor, torch.Tensor], str] | None = None  # (problem, particles [N, S], weights [N]) -> a line under a belief panel
     optimum: str | None = None  # "module:function" of an exact bound analysis (`voila optimum`), if any

@@ -463,6 +463,17 @@ def draw_world(ax, problem) -> None:
     ax.tick_params(labelsize=6)
 
 
+def draw_lidar(ax, problem, state, observation) -> None:
+    """The lidar's 36 bins as rays from the true pose ``state [S]``, each as long as its reading
+    ``observation [36]`` (x 2 m): red, and faint where the bin reads the maximum range."""
+    x, y, theta = state[0], state[1], math.atan2(state[3], state[2])
+    angles = theta + ray_angles(torch.float64, torch.device("cpu"))[1::RAYS_PER_BIN]  # each bin's middle ray
+    for angle, reading in zip(angles.tolist(), observation):
+        length = float(reading) * MAX_RANGE
+        ax.plot([x, x + length * math.cos(angle)], [y, y + length * math.sin(angle)], color="tab:red",
+                lw=0.4, alpha=0.25 if reading >= 1 else 0.8, zorder=1)
+
+
 def _spec():
     from voila.problems import ProblemSpec, Split
 
@@ -504,6 +515,8 @@ def _spec():
         assess_radii=(0.05, 0.1),  # 2.5 lidar noise sd; a fifth of a forward action (0.5 m)
         paper_columns={"reality-1": paper_reality, "reality-2": paper_reality},
         plot_dims=(0, 1),
+        plot_more_dims=((6, 7, "asset"), (8, 9, "box 1 centre"), (10, 11, "box 2 centre")),
+        draw_observation=draw_lidar,
         draw_world=draw_world,
     )
 

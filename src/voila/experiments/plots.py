@@ -5,8 +5,10 @@ of a trained model.
 Nothing here names a problem: what the world looks like (``ProblemSpec.draw_world``, its
 artists' ``label``s entering the legend), which state dimensions are drawn (``plot_dims``), the
 actions' names (``action_name``), whether observations are images (``obs_dtype == "uint8"``,
-laid out ``[C, H, W]``) and an optional one-line summary of a belief
-(``belief_caption(problem, particles [N, S], weights [N]) -> str``) come from the problem.
+laid out ``[C, H, W]``), an optional one-line summary of a belief
+(``belief_caption(problem, particles [N, S], weights [N]) -> str``), further particle clouds
+(``plot_more_dims``) and a drawing of o_t at the true state (``draw_observation``) come from the
+problem.
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ LOSS_CAPTIONS = {
     "likelihood": "l, the likelihood: InfoNCE cross-entropy of each true (s', o) pair among the batch's B (chance: log B)",
     "autoencoder": "E and D, the image autoencoder: mean squared pixel error (pixels in [0, 1])",
 }
+
+
+MORE_COLOURS = ("tab:green", "tab:purple", "tab:red", "tab:olive", "tab:cyan")  # particles of ProblemSpec.plot_more_dims
 
 
 def belief_figure(problem: Problem, result: EpisodeResult, max_panels: int = 12, title: str = ""):
@@ -82,6 +87,11 @@ def belief_figure(problem: Problem, result: EpisodeResult, max_panels: int = 12,
             ax.plot(trajectory[t, i], trajectory[t, j], marker="*", markersize=13, markerfacecolor="none",
                     markeredgecolor="k", markeredgewidth=1.0, linestyle="none", zorder=3)
         ax.scatter(p[:, i], p[:, j], s=2, alpha=0.3, color="tab:blue", linewidths=0, zorder=4)
+        for (more_i, more_j, label), color in zip(spec.plot_more_dims, MORE_COLOURS):
+            ax.scatter(p[:, more_i], p[:, more_j], s=2, alpha=0.3, color=color, linewidths=0, zorder=4,
+                       label=f"belief: {label}")
+        if spec.draw_observation is not None and observation is not None and trajectory is not None:
+            spec.draw_observation(ax, problem, trajectory[t], observation)
         action = f"action {spec.action_name(result.steps[t].action)}" if t < result.num_steps else "episode over"
         lines = [f"t = {t}: {action}"]
         if caption is not None:  # run_episode records the particles, not their weights: each counts alike
@@ -117,8 +127,9 @@ def plot_belief_evolution(
     """One panel per step (evenly thinned to ``max_panels``) of an episode run with
     ``record_particles=True``: the world as the problem draws it, the belief's particles (blue,
     drawn over the hollow star of the true state, so a collapsed belief stays visible), the path so
-    far, and in each panel's title the action taken and the problem's ``belief_caption`` where it
-    has one; a legend names every mark. Where observations are images, the observation o_t the
+    far, the problem's further particle clouds (``plot_more_dims``) and o_t drawn at the true
+    state (``draw_observation``), and in each panel's title the action taken and the problem's
+    ``belief_caption`` where it has one; a legend names every mark. Where observations are images, the observation o_t the
     belief of panel t has taken in is shown beside it. Writes a PNG to ``path`` (folders created)."""
     return _save(belief_figure(problem, result, max_panels, title), path)
 

@@ -56,6 +56,20 @@ def test_gymnasium_env_passes_the_checker_with_the_declared_space(spec):
     assert isinstance(reward, float) and isinstance(terminated, bool) and "state" in info
 
 
+def test_every_world_variant_has_a_gymnasium_id_that_steps_in_it(spec):
+    from voila.envs.gym_env import variant_env_ids
+
+    for world, (env_id, split) in variant_env_ids(spec).items():
+        env = gym.make(env_id)
+        check_env(env.unwrapped)
+        problem = env.unwrapped.problem
+        assert vars(problem.simulator) == vars(voila.make(spec.name, world=world).simulator)  # that world's parameters
+        assert split is None or (problem.split == split and spec.splits[split].world == world)
+        obs, info = env.reset(seed=1)
+        assert env.observation_space.contains(obs)
+        env.step(env.action_space.sample())
+
+
 def test_every_interface_method_has_the_documented_shape_and_dtype(spec):
     problem = voila.make(spec.name)
     wm, task = problem.simulator, problem.task

@@ -1,5 +1,6 @@
 """``voila envs``: the problems ``voila.make`` knows."""
 
+from voila.envs.gym_env import variant_env_ids
 from voila.problems import make, problems, spec
 
 
@@ -13,5 +14,6 @@ def run(args) -> None:
         problem = make(name)
         wm = problem.simulator
         splits = ", ".join(spec(name).splits)
+        variants = "".join(f"; {world} world: {env_id}" for world, (env_id, _) in variant_env_ids(spec(name)).items())
         print(f"{name}\t{problem.env_id}\tstate_dim={wm.state_dim} obs_shape={tuple(wm.obs_shape)} "
-              f"({problem.spec.obs_dtype}) actions={wm.num_actions} splits: {splits}")
+              f"({problem.spec.obs_dtype}) actions={wm.num_actions} splits: {splits}{variants}")

@@ -65,14 +65,33 @@ class ProblemEnv(gym.Env):
         return self._numpy(observation), record.reward, record.terminal, truncated, info
 
 
+def variant_env_ids(problem_spec: ProblemSpec) -> dict[str, tuple[str, str | None]]:
+    """``world -> (Gymnasium id, split)`` for each world variant other than the reference world:
+    the variant's name joined to the problem's id (``voila/TargetFinding-v0`` ->
+    ``voila/TargetFindingReality-v0``), started as the first split set in that world starts
+    (its start options: the reality world's hidden box sizes), or as the task starts if none is."""
+    base, _, version = problem_spec.env_id.rpartition("-")
+    words = lambda name: "".join(part.capitalize() for part in name.replace("_", "-").split("-"))  # noqa: E731
+    ids = {}
+    for world in problem_spec.world_variants:
+        if world != problem_spec.reference_world:
+            split = next((name for name, s in problem_spec.splits.items() if s.world == world), None)
+            ids[world] = (f"{base}{words(world)}-{version}", split)
+    return ids
+
+
 def register_env(problem_spec: ProblemSpec) -> None:
-    """Register ``problem_spec``'s Gymnasium id (again if it is registered: a replaced spec)."""
+    """Register ``problem_spec``'s Gymnasium id, and one per world variant other than the
+    reference world (:func:`variant_env_ids`), again if registered (a replaced spec)."""
     gym.register(id=problem_spec.env_id, entry_point="voila.envs.gym_env:ProblemEnv",
                  kwargs={"problem": problem_spec.name})
+    for world, (env_id, split) in variant_env_ids(problem_spec).items():
+        gym.register(id=env_id, entry_point="voila.envs.gym_env:ProblemEnv",
+                     kwargs={"problem": problem_spec.name, "world": world, "split": split})
 
 
 def register_envs() -> None:
-    """Register the Gymnasium id of every registered problem (idempotent)."""
+    """Register the Gymnasium ids of every registered problem (idempotent)."""
     for name in problems():
         problem_spec = spec(name)
         if problem_spec.env_id not in gym.registry:

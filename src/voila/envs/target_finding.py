@@ -501,6 +501,8 @@ def _spec():
         sample_start=sample_start,
         splits={
             "default": Split("b_0 in the training simulator"),
+            "reality": Split(reality.format("1 or 2"), world="reality", episodes=10,
+                             start_options={"hidden_box_sizes": True}),
             "reality-1": Split(reality.format(1), world="reality", episodes=5,
                                start_options={"asset": 1, "hidden_box_sizes": True}),
             "reality-2": Split(reality.format(2), world="reality", episodes=5,

@@ -216,3 +216,4 @@ def test_voila_experiment_runs_the_toy_problem_end_to_end(tmp_path):
     assert "a paper" in table and "Split slippery" in table and "big reward" in table
     assert (tmp_path / "results.csv").is_file() and (tmp_path / "results_slippery.csv").is_file()
     assert (tmp_path / "belief_evolution.png").stat().st_size > 10_000
+    assert (tmp_path / "belief_evolution_slippery.png").stat().st_size > 10_000  # the other world's split

@@ -10,7 +10,8 @@
 - ``results.json``, ``results.md`` and ``results.csv`` (``results_SPLIT.csv`` per named split):
   written only once every evaluation is complete, so a partial evaluation is never reported
   as complete;
-- ``belief_evolution.png`` (one learned-model episode), ``learning_curves.png``, and where the
+- ``belief_evolution.png`` (one learned-model episode; ``belief_evolution_SPLIT.png`` another in
+  the first evaluation split of each other world, e.g. a "reality" world), ``learning_curves.png``, and where the
   observations are images ``observations.png`` (the observation of a few start states of each
   evaluation split).
 """
@@ -137,6 +138,17 @@ def belief_figure(cfg: ExperimentConfig, problem, world_model, path: Path, title
     return plot_belief_evolution(problem, episode, path, title=title)
 
 
+def _other_world_splits(problem_spec) -> list[str]:
+    """The first evaluation split in each world other than that of the first evaluation split."""
+    worlds = {problem_spec.splits[problem_spec.eval_splits[0]].world}
+    chosen = []
+    for split in problem_spec.eval_splits:
+        if problem_spec.splits[split].world not in worlds:
+            worlds.add(problem_spec.splits[split].world)
+            chosen.append(split)
+    return chosen
+
+
 def split_episodes(cfg: ExperimentConfig, split: str) -> int:
     """Test runs per model on ``split``: ``cfg.episodes`` where given, else the split's own count
     (``Split.episodes``), else 100."""
@@ -220,6 +232,9 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, runner=None) -> dict:
     # figures: one learned-model episode with its particles, the training losses, image observations
     belief_figure(cfg, first, learned, out / "belief_evolution.png",
                   title=f"{cfg.problem}, learned model ({cfg.profile}), test run 0")
+    for split in _other_world_splits(problem_spec):  # and one in each world the model was not trained in
+        belief_figure(cfg, make(cfg.problem, split=split), learned, out / f"belief_evolution_{split}.png",
+                      title=f"{cfg.problem}, split {split}, learned model ({cfg.profile}), test run 0")
     plot_learning_curves(model_dir, out / "learning_curves.png")
     if problem_spec.image:
         plot_observation_strip(cfg.problem, out / "observations.png", seed=cfg.seed)

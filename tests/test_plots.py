@@ -58,7 +58,8 @@ def test_belief_figure_draws_further_particle_clouds_and_the_observation():
     result = voila.run_episode(problem, planner, problem.true_model, belief, seed=1, max_steps=2, record_particles=True)
     figure = belief_figure(problem, result)
     ax = figure.axes[0]
-    labels = {c.get_label() for c in ax.collections}
+    assert len(ax.collections) >= 4  # the robot's, the asset's and the two boxes' particles
+    labels = {text.get_text() for text in figure.legends[0].get_texts()}
     assert {"belief: asset", "belief: box 1 centre", "belief: box 2 centre"} <= labels
     rays = [line for line in ax.get_lines() if line.get_color() == "tab:red"]
     assert len(rays) == 36

@@ -474,6 +474,12 @@ def draw_lidar(ax, problem, state, observation) -> None:
                 lw=0.4, alpha=0.25 if reading >= 1 else 0.8, zorder=1)
 
 
+def belief_caption(problem, particles: torch.Tensor, weights: torch.Tensor) -> str:
+    """P(the asset is behind box 1) under the belief ``particles [N, S]``, ``weights [N]``."""
+    behind_box_1 = (particles[:, 7] - ASSET_LOCATIONS[0][1]).abs() < 1e-3
+    return f"P(asset behind box 1) = {float(weights[behind_box_1].sum()):.2f}"
+
+
 def _spec():
     from voila.problems import ProblemSpec, Split
 
@@ -520,6 +526,7 @@ def _spec():
         plot_more_dims=((6, 7, "asset"), (8, 9, "box 1 centre"), (10, 11, "box 2 centre")),
         draw_observation=draw_lidar,
         draw_world=draw_world,
+        belief_caption=belief_caption,
     )
 
 

@@ -247,3 +247,16 @@ def test_the_fidelity_table_reports_every_measure(fp_data, tmp_path):
     for text in ("(left, down, right, up)", "short walls", "middle wall", "free moves within 0.01", "l(s') - l(twin)"):
         assert text in table, text
     assert len(table.splitlines()) == 2 + 3 + 2 + 3 + 1
+
+
+def test_terminal_agreement_skips_a_world_with_states_the_model_lacks():
+    """TargetFinding's reality splits hold 16-D states (hidden box sizes): the 12-D model is not
+    applied there, and the report says why; the training world's split is measured."""
+    from voila.learning.assess import terminal_agreement
+
+    problem = voila.make("target-finding")
+    report = terminal_agreement(problem.true_model, problem, transitions=256, seed=0)
+    for split in ("reality-1", "reality-2"):
+        assert "16-D" in report[split]["skipped"] and "12-D" in report[split]["skipped"]
+    assert report["default"]["failures"] + report["default"]["free_moves"] <= 256
+    assert report["default"]["free_moves"] > 0

@@ -390,13 +390,18 @@ def terminal_agreement(model: WorldModel, problem: Problem, transitions: int, se
     """Per evaluation split (walls the data may never have shown): ``transitions`` uniform-random
     moves in the split's simulator; of the moves the simulator ends in failure (terminal, no
     success: a collision), the share f_T lets through (its s' not terminal), and of the moves the
-    simulator lets through, the share f_T ends."""
+    simulator lets through, the share f_T ends. A split whose world has other states than the
+    model (hidden dimensions such as a reality world's box sizes) is skipped, with the reason."""
     from voila.learning.data import collect_problem
     from voila.problems import make
 
     out = {"transitions_per_split": transitions}
     for k, split in enumerate(problem.spec.eval_splits):
         world = make(problem.name, split=split)
+        if world.simulator.state_dim != model.state_dim:  # a world with hidden state the model lacks
+            out[split] = {"skipped": f"the split's world has {world.simulator.state_dim}-D states, the model "
+                                     f"{model.state_dim}-D"}
+            continue
         data = collect_problem(world, transitions, seed=seed + k, num_envs=min(256, transitions))
         task = world.task
         with unchecked():

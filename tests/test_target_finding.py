@@ -291,5 +291,5 @@ def test_bad_input_errors(problem):
         TargetFindingWorld(latency_s=0.15)
     with pytest.raises(ValueError, match="dropout must lie in"):
         TargetFindingWorld(dropout=0.0)
-    with pytest.raises(KeyError, match="splits: default, reality-1, reality-2"):
-        voila.make("target-finding", split="reality")
+    with pytest.raises(KeyError, match="splits: default, reality, reality-1, reality-2"):
+        voila.make("target-finding", split="physical")

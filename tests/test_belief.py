@@ -297,3 +297,38 @@ def test_progressive_correction_keeps_the_prior_of_an_unobserved_static_dimensio
         assert belief.info["stages"] >= 1
         assert set(belief.particles[:, 2].tolist()) <= {0.0, 1.0}
         assert abs(float(belief.weights[belief.particles[:, 2] > 0.5].sum()) - float(flags.mean())) < 0.04
+
+
+class LatticeWorld(SharpSensorWorld):
+    """Only lattice states (multiples of 1/4) are possible: any move off the lattice has
+    likelihood 0, so every particle a stage moves is impossible."""
+
+    def log_likelihood(self, next_states, actions, observations):
+        on_lattice = ((next_states * 4).round() == next_states * 4).all(dim=1)
+        return super().log_likelihood(next_states, actions, observations).masked_fill(~on_lattice, -math.inf)
+
+
+def test_progressive_correction_stops_where_every_moved_particle_is_impossible():
+    g = torch.Generator().manual_seed(0)
+    lattice = torch.randint(-8, 9, (2000, 2), generator=g).double() / 4
+    belief = ParticleBelief(lattice).observe(LatticeWorld(0.01), 0, torch.tensor([0.3, -0.2], dtype=torch.float64),
+                                             FilterConfig(max_stages=10, roughening=0.0), generator=g)
+    assert belief.info["stages"] == 0 and not belief.info["recovered"]
+    assert torch.isfinite(belief.particles).all() and torch.isfinite(belief.log_weights).all()
+    assert bool(((belief.particles * 4).round() == belief.particles * 4).all())  # still lattice states
+    torch.testing.assert_close(belief.mean(), torch.tensor([0.25, -0.25], dtype=torch.float64))  # the nearest
+
+
+def test_liu_west_move_spreads_angles_by_their_circular_sd():
+    """Headings around +-pi (sd 0.05 rad): the jitter is 0.5 x their circular sd, so every moved
+    heading stays near pi; their linear sd (about 3.1) would scatter them over the circle."""
+    from voila.belief import liu_west_move, wrap_angle
+
+    g = torch.Generator().manual_seed(0)
+    theta = wrap_angle(math.pi + 0.05 * torch.randn(20000, 1, generator=g, dtype=torch.float64))
+    uniform = torch.full((20000,), -math.log(20000), dtype=torch.float64)
+    moved = liu_west_move(theta, uniform, 0.5, ("angle",), g)
+    off = wrap_angle(moved - math.pi).abs()
+    assert float(off.max()) < 0.35 and float(off.max()) > float(wrap_angle(theta - math.pi).abs().max()) - 0.1
+    assert bool(((moved >= -math.pi) & (moved < math.pi)).all())
+    assert 0.9 < float(wrap_angle(moved - math.pi).std() / wrap_angle(theta - math.pi).std()) < 1.25

@@ -183,6 +183,8 @@ def test_a_bad_spec_is_refused_with_what_to_fix():
         ProblemSpec(state_kinds=("continuous", "wobbly"), **base)
     with pytest.raises(ValueError, match="unknown world"):
         ProblemSpec(state_kinds=("continuous", "static"), splits={"default": Split("x", world="moon")}, **base)
+    with pytest.raises(ValueError, match=r"draw state dimensions 0..1, got \(0, 2\) \(goal\)"):
+        ProblemSpec(state_kinds=("continuous", "static"), plot_more_dims=((0, 2, "goal"),), **base)
     with pytest.raises(ValueError, match="unknown split"):
         ProblemSpec(state_kinds=("continuous", "static"), eval_splits=("nope",), **base)
     for dims in ((0, 2), (1, 1), ()):

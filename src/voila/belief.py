@@ -271,17 +271,17 @@ class ParticleBelief:
                 middle = 0.5 * (low + high)
                 low, high = (middle, high) if _ess(_normalised(log_weights + middle * step)) >= target else (low, middle)
             delta = max(low, 1e-3 * remaining)  # at least a little progress where one step drops below target
-            particles = liu_west_move(particles, _normalised(log_weights + delta * step), config.stage_bandwidth,
-                                      self.state_kinds, generator)
+            moved = liu_west_move(particles, _normalised(log_weights + delta * step), config.stage_bandwidth,
+                                  self.state_kinds, generator)
+            moved_scores = _scores(world_model, moved, actions, latents, log_weights.dtype)
+            if not bool(torch.isfinite(moved_scores).any()):  # every moved particle impossible: stop at the last stage
+                break
+            particles, scores, log_lik = moved, moved_scores, _centred(moved_scores)
             log_weights = torch.full_like(log_weights, -math.log(particles.shape[0]))
             remaining -= delta
-            scores = _scores(world_model, particles, actions, latents, log_weights.dtype)
-            log_lik = _centred(scores)
         else:
             stage = config.max_stages
         final = _normalised(log_weights + remaining * log_lik / config.lam)
-        if not bool(torch.isfinite(final).any()):  # every moved particle impossible: keep the last stage's
-            final = log_weights
         return particles, final, stage, scores
 
 
@@ -336,19 +336,26 @@ def liu_west_move(particles: torch.Tensor, log_weights: torch.Tensor, h: float,
     """Resample ``particles [N, S]`` by ``log_weights [N]`` (normalised), then move every jittered
     dimension (``continuous``, ``angle``, ``parameter``) by the Liu-West kernel x <- a x + (1 - a)
     mean + h sd eps, a = sqrt(1 - h^2), mean and sd the weighted ones before resampling (angles:
-    no shrinkage, noise h sd, wrapped): ``-> [N, S]``."""
+    no shrinkage, noise h times the sd of the wrapped deviations from the circular mean, wrapped):
+    ``-> [N, S]``."""
     n, dims = particles.shape
     kinds = state_kinds or ("continuous",) * dims
     weights = log_weights.exp().to(particles.dtype)[:, None]
     mean = (weights * particles).sum(dim=0)
-    sd = (weights * (particles - mean) ** 2).sum(dim=0).sqrt()
+    angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
+    if angles:  # circular mean, deviations wrapped: a belief around +-pi is not spread over the circle
+        mean[angles] = torch.atan2((weights * particles[:, angles].sin()).sum(dim=0),
+                                   (weights * particles[:, angles].cos()).sum(dim=0))
+    deviations = particles - mean
+    if angles:
+        deviations[:, angles] = wrap_angle(deviations[:, angles])
+    sd = (weights * deviations**2).sum(dim=0).sqrt()
     moved = torch.tensor([kind in ("continuous", "angle", "parameter") for kind in kinds], device=particles.device)
     shrunk = torch.tensor([kind in ("continuous", "parameter") for kind in kinds], device=particles.device)
     a = torch.where(shrunk, math.sqrt(1 - h * h), 1.0).to(particles.dtype)
     chosen = particles[systematic_resample(log_weights, n, generator)]
     noise = torch.randn(chosen.shape, generator=generator, dtype=chosen.dtype, device=chosen.device)
     out = a * chosen + (1 - a) * mean + (h * sd * moved.to(chosen.dtype)) * noise
-    angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
     if angles:
         out[:, angles] = wrap_angle(out[:, angles])
     return out

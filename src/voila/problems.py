@@ -102,6 +102,11 @@ class ProblemSpec:
                 self.observed_dims) or not all(0 <= d < len(self.state_kinds) for d in self.observed_dims)):
             raise ValueError(f"{self.name}: observed_dims must be distinct state dimensions 0..{len(self.state_kinds) - 1}, "
                              f"got {self.observed_dims}")
+        dims = len(self.state_kinds)
+        for pair in ((*self.plot_dims, "plot_dims"), *self.plot_more_dims):
+            if not all(0 <= d < dims for d in pair[:2]):
+                raise ValueError(f"{self.name}: belief figures draw state dimensions 0..{dims - 1}, got {pair[:2]} "
+                                 f"({pair[2]})")
         if self.obs_dtype not in OBS_DTYPES:
             raise ValueError(f"{self.name}: obs_dtype must be one of {OBS_DTYPES}, got {self.obs_dtype!r}")
         for name, split in self.splits.items():

@@ -87,7 +87,8 @@ def belief_figure(problem: Problem, result: EpisodeResult, max_panels: int = 12,
             ax.plot(trajectory[t, i], trajectory[t, j], marker="*", markersize=13, markerfacecolor="none",
                     markeredgecolor="k", markeredgewidth=1.0, linestyle="none", zorder=3)
         ax.scatter(p[:, i], p[:, j], s=2, alpha=0.3, color="tab:blue", linewidths=0, zorder=4)
-        for (more_i, more_j, label), color in zip(spec.plot_more_dims, MORE_COLOURS):
+        for k, (more_i, more_j, label) in enumerate(spec.plot_more_dims):
+            color = MORE_COLOURS[k % len(MORE_COLOURS)]
             ax.scatter(p[:, more_i], p[:, more_j], s=3, alpha=0.3, color=color, linewidths=0, zorder=4)
         if spec.draw_observation is not None and observation is not None and trajectory is not None:
             spec.draw_observation(ax, problem, trajectory[t], observation)
@@ -109,8 +110,8 @@ def belief_figure(problem: Problem, result: EpisodeResult, max_panels: int = 12,
                Line2D([], [], marker="*", markersize=10, markerfacecolor="none", markeredgecolor="k",
                       linestyle="none", label="true state"),
                Line2D([], [], color="k", lw=0.8, label="true path")]
-    handles += [Line2D([], [], marker="o", color=color, alpha=0.6, linestyle="none", markersize=4, label=f"belief: {label}")
-                for (_, _, label), color in zip(spec.plot_more_dims, MORE_COLOURS)]
+    handles += [Line2D([], [], marker="o", color=MORE_COLOURS[k % len(MORE_COLOURS)], alpha=0.6, linestyle="none",
+                       markersize=4, label=f"belief: {label}") for k, (_, _, label) in enumerate(spec.plot_more_dims)]
     for handle, label in zip(*axes.flat[0].get_legend_handles_labels()):  # what the problem's drawing labels
         if label not in [h.get_label() for h in handles]:
             handles.append(handle)

@@ -3,6 +3,7 @@ static-dimension and ranking checks against models known to be wrong."""
 
 import dataclasses
 import json
+import math
 
 import gymnasium as gym
 import pytest
@@ -255,8 +256,17 @@ def test_terminal_agreement_skips_a_world_with_states_the_model_lacks():
     from voila.learning.assess import terminal_agreement
 
     problem = voila.make("target-finding")
-    report = terminal_agreement(problem.true_model, problem, transitions=256, seed=0)
+    report = terminal_agreement(problem.true_model, problem, transitions=4096, seed=0)
     for split in ("reality-1", "reality-2"):
         assert "16-D" in report[split]["skipped"] and "12-D" in report[split]["skipped"]
-    assert report["default"]["failures"] + report["default"]["free_moves"] <= 256
+    assert report["default"]["failures"] + report["default"]["free_moves"] <= 4096
     assert report["default"]["free_moves"] > 0
+    # the true model is the simulator: its shares are the floor's, up to sampling error
+    d = report["default"]
+    assert d["failures"] > 20, d
+    for ours, floor in (("failures_let_through", "failures_let_through_simulator"),
+                        ("free_moves_ended", "free_moves_ended_simulator")):
+        n = d["failures"] if ours.startswith("failures") else d["free_moves"]
+        sd = math.sqrt(max(d[floor] * (1 - d[floor]), 0.01) * 2 / n)
+        assert abs(d[ours] - d[floor]) < 4 * sd, (ours, d)
+    assert 0 < d["failures_let_through_simulator"] < 0.3, d  # slips stop some moves short of the obstacle

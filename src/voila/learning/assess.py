@@ -390,7 +390,9 @@ def terminal_agreement(model: WorldModel, problem: Problem, transitions: int, se
     """Per evaluation split (walls the data may never have shown): ``transitions`` uniform-random
     moves in the split's simulator; of the moves the simulator ends in failure (terminal, no
     success: a collision), the share f_T lets through (its s' not terminal), and of the moves the
-    simulator lets through, the share f_T ends. A split whose world has other states than the
+    simulator lets through, the share f_T ends. Each beside its floor: the same shares for a
+    fresh draw of the simulator from the same (s, a), which a stochastic world does not keep at 0
+    (a slip that stops short of the obstacle). A split whose world has other states than the
     model (hidden dimensions such as a reality world's box sizes) is skipped, with the reason."""
     from voila.learning.data import collect_problem
     from voila.problems import make
@@ -407,15 +409,24 @@ def terminal_agreement(model: WorldModel, problem: Problem, transitions: int, se
         with unchecked():
             learned = model.sample_next_states(data.states, data.actions,
                                                generator=torch.Generator().manual_seed(seed + k))
+        fresh = world.simulator.sample_next_states(data.states.double(), data.actions,
+                                                   generator=torch.Generator().manual_seed(seed + k + 1))
         sim_end = task.is_terminal(data.next_states.double())
         failed = sim_end & ~task.is_success(data.next_states.double())
         free = ~sim_end
-        learned_end = task.is_terminal(learned.double())
+        learned_end, fresh_end = task.is_terminal(learned.double()), task.is_terminal(fresh)
+
+        def share(ended, rows, value):
+            return float((ended[rows] == value).double().mean()) if rows.any() else None
+
         out[split] = {"failures": int(failed.sum()), "free_moves": int(free.sum()),
-                      "failures_let_through": float((~learned_end[failed]).double().mean()) if failed.any() else None,
-                      "free_moves_ended": float(learned_end[free].double().mean()) if free.any() else None}
+                      "failures_let_through": share(learned_end, failed, False),
+                      "failures_let_through_simulator": share(fresh_end, failed, False),
+                      "free_moves_ended": share(learned_end, free, True),
+                      "free_moves_ended_simulator": share(fresh_end, free, True)}
     out["about"] = ("split -> of the simulator's failed moves (terminal without success), the share f_T's s' is not "
-                    "terminal (a wall walked through); of its free moves, the share f_T's s' is terminal")
+                    "terminal (a wall walked through); of its free moves, the share f_T's s' is terminal; the "
+                    "*_simulator shares: a fresh simulator draw from the same (s, a), the floor of a stochastic world")
     return out
 
 
@@ -468,6 +479,10 @@ def fidelity_table(report: dict, obs_names: tuple[str, ...] = ()) -> str:
             if isinstance(v, dict):
                 rows.append(("f_T", f"held moves let through, {name} ({v['moves']} moves, > {leak['radius']:g})",
                              f"{v['learned']:.1%}", "", f"{v['simulator']:.1%}"))
+    for split, v in report.get("terminal_agreement", {}).items():
+        if isinstance(v, dict) and v.get("failures_let_through") is not None:
+            rows.append(("f_T", f"failed moves (collisions) let through, {split} ({v['failures']} moves)",
+                         f"{v['failures_let_through']:.1%}", "", f"{v['failures_let_through_simulator']:.1%}"))
     free = report["transition_support"].get("free_moves_within", {})
     for r, v in free.items():
         rows.append(("f_T", f"free moves within {r} of the simulator's", f"{v['learned']:.1%}", "", f"{v['simulator']:.1%}"))

@@ -236,7 +236,7 @@ def test_initial_belief_and_split_starts(problem):
         column = s[:, 8 + j].double()
         assert (column - centre).abs().max() <= shift + 1e-6 and abs(float(column.mean()) - centre) < 0.01
     assert not problem.task.is_terminal(s).any()  # no start overlaps an obstacle
-    assert problem.spec.eval_splits == ("default", "reality-1", "reality-2") and problem.spec.data_split == "collection"
+    assert problem.spec.eval_splits == ("default", "reality-1", "reality-2") and problem.spec.data_split == "default"
     assert problem.spec.state_kinds == ("continuous",) * 6 + ("static",) * 2 + ("parameter",) * 4
 
 
@@ -291,32 +291,5 @@ def test_bad_input_errors(problem):
         TargetFindingWorld(latency_s=0.15)
     with pytest.raises(ValueError, match="dropout must lie in"):
         TargetFindingWorld(dropout=0.0)
-    with pytest.raises(KeyError, match="splits: default, collection, reality, reality-1, reality-2"):
+    with pytest.raises(KeyError, match="splits: default, reality, reality-1, reality-2"):
         voila.make("target-finding", split="physical")
-
-
-def test_offline_data_starts_anywhere_in_the_free_space():
-    """The collection split draws poses uniformly over the room's free space (no obstacle of the
-    state's boxes overlapped, the asset not reached) with uniform headings, and the boxes and the
-    asset from b_0's distribution; offline data is collected there."""
-    from voila.envs.target_finding import ROOM_X, ROOM_Y, overlaps_obstacle, reaches_asset
-
-    problem = voila.make("target-finding", split="collection")
-    assert problem.spec.data_split == "collection"
-    g = torch.Generator().manual_seed(3)
-    starts = problem.sample_start_states(20000, generator=g).double()
-    x, y = starts[:, 0], starts[:, 1]
-    assert not (overlaps_obstacle(x, y, starts) | reaches_asset(x, y, starts)).any()
-    # uniform over the free room: the left and the right thirds of the room both hold many starts
-    third = (ROOM_X[1] - ROOM_X[0]) / 3
-    left, right = (x < ROOM_X[0] + third).double().mean(), (x > ROOM_X[1] - third).double().mean()
-    assert 0.2 < left < 0.4 and 0.2 < right < 0.45, (left, right)
-    assert ((y > 0).double().mean() - 0.5).abs() < 0.05 and y.min() > ROOM_Y[0] and y.max() < ROOM_Y[1]
-    theta = torch.atan2(starts[:, 3], starts[:, 2])
-    assert ((theta > 0).double().mean() - 0.5).abs() < 0.02 and (theta.abs() < math.pi / 2).double().mean() > 0.45
-    assert torch.allclose(starts[:, 2] ** 2 + starts[:, 3] ** 2, torch.ones(20000, dtype=torch.float64))
-    assert (starts[:, 4:6] == 0).all()
-    # boxes and asset as b_0 draws them
-    b0 = problem.task.sample_initial_states(20000, generator=g).double()
-    for d in range(6, 12):
-        assert abs(starts[:, d].mean() - b0[:, d].mean()) < 0.02 and abs(starts[:, d].std() - b0[:, d].std()) < 0.02

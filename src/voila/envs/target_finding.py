@@ -406,18 +406,13 @@ class TargetFindingTask(Task):
 
 
 def sample_start(task, n: int, generator: torch.Generator | None = None, device: torch.device | str | None = None,
-                 asset: int | None = None, hidden_box_sizes: bool = False, anywhere: bool = False) -> torch.Tensor:
+                 asset: int | None = None, hidden_box_sizes: bool = False) -> torch.Tensor:
     """True start states: b_0 with the asset behind box ``asset`` (1 or 2; None: either with
     probability 1/2); ``hidden_box_sizes`` appends the reality world's 4 box sides ~ U[0.4, 0.6]:
     ``-> [n, 12]`` (``[n, 16]``).
 
     b_0: x ~ U[0.7, 2.2], y ~ U[-0.5, 0.5], theta = pi + U(-pi/8, pi/8), v = omega = 0, each box
     centre its nominal one plus U(-0.5, 0.5) in x and U(-0.25, 0.25) in y.
-    ``anywhere``: the pose is instead uniform over the room's free space (the disc overlaps no
-    obstacle of its state and does not reach the asset) with a uniform heading, by rejection: the
-    starts of the task-agnostic data collection (split ``"collection"``), which reach every part of
-    the room, where b_0's random walks end on the first obstacle, 9 steps on average, and
-    2.5% of their states lie beyond x = -1.3 m, where the assets are.
     """
     if asset not in (None, 1, 2):
         raise ValueError(f"asset must be 1 (behind box 1), 2 (behind box 2) or None (either), got {asset!r}")
@@ -437,28 +432,7 @@ def sample_start(task, n: int, generator: torch.Generator | None = None, device:
     if hidden_box_sizes:
         lo, hi = REALITY_BOX_SIDE
         columns += [lo + (hi - lo) * u[:, 8 + j] for j in range(4)]
-    states = torch.stack(columns, dim=1)
-    return _anywhere(states, generator) if anywhere else states
-
-
-def _anywhere(states: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-    """``states [n, S]`` with poses redrawn uniformly over the free space of each state's room
-    (rejection, until every pose is free) and uniform headings: ``-> [n, S]``."""
-    states = states.clone()
-    redo = torch.ones(states.shape[0], dtype=torch.bool, device=states.device)
-    for _ in range(1000):  # about 80% of the room is free: 1000 rounds leave no row with p > 0.2^1000
-        k = int(redo.sum())
-        if k == 0:
-            return states
-        u = torch.rand(k, 3, generator=generator, dtype=states.dtype, device=states.device)
-        theta = math.pi * (2 * u[:, 2] - 1)
-        rows = redo.nonzero().squeeze(1)
-        states[rows, 0] = ROOM_X[0] + (ROOM_X[1] - ROOM_X[0]) * u[:, 0]
-        states[rows, 1] = ROOM_Y[0] + (ROOM_Y[1] - ROOM_Y[0]) * u[:, 1]
-        states[rows, 2], states[rows, 3] = torch.cos(theta), torch.sin(theta)
-        x, y = states[:, 0], states[:, 1]
-        redo = reaches_asset(x, y, states) | overlaps_obstacle(x, y, states)
-    raise RuntimeError("no free pose found for some start states: is the room full?")
+    return torch.stack(columns, dim=1)
 
 
 def draw_world(ax, problem) -> None:
@@ -533,8 +507,6 @@ def _spec():
         sample_start=sample_start,
         splits={
             "default": Split("b_0 in the training simulator"),
-            "collection": Split("poses anywhere in the training simulator's free space (offline data)",
-                                start_options={"anywhere": True}),
             "reality": Split(reality.format("1 or 2"), world="reality", episodes=10,
                              start_options={"hidden_box_sizes": True}),
             "reality-1": Split(reality.format(1), world="reality", episodes=5,
@@ -542,7 +514,7 @@ def _spec():
             "reality-2": Split(reality.format(2), world="reality", episodes=5,
                                start_options={"asset": 2, "hidden_box_sizes": True}),
         },
-        data_split="collection",
+        data_split="default",
         eval_splits=("default", "reality-1", "reality-2"),
         collect_envs=500,  # 100 rounds of 500 parallel random episodes for 50K transitions
         # The paper planned 1.5 s per step (the experiment's --planning-time). The asset lies 6-8

@@ -154,3 +154,30 @@ def test_the_first_plan_sees_the_belief_updated_by_o0(problem):
     seen.clear()
     blind = voila.run_episode(problem, Record(), problem.true_model, b0, seed=9, max_steps=1, observe_start=False)
     assert blind.initial_observation is None and seen[0] is b0
+
+
+def test_lambda_is_one_for_the_true_model_and_the_problems_own_for_a_learned_one(tmp_path):
+    """An unset lambda resolves per model: 1 for the exact likelihood, the spec's learned_lam for a
+    learned one; the log's header holds the value used; a run's own lambda wins; the spec refuses
+    lambda <= 0."""
+    import dataclasses
+
+    from voila.experiments.evaluate import Evaluation, EvaluationConfig, filter_config, likelihood_temperature
+    from voila.pretrained import ROOT
+    from voila.problems import ProblemSpec, make
+
+    fp = make("floor-positioning")
+    tempered = dataclasses.replace(fp, spec=dataclasses.replace(fp.spec, learned_lam=2.5))
+    learned = str(ROOT / "floor-positioning")
+    assert likelihood_temperature(tempered, EvaluationConfig(model="true")) == 1.0
+    assert likelihood_temperature(tempered, EvaluationConfig(model=learned)) == 2.5
+    assert likelihood_temperature(tempered, EvaluationConfig(model=learned, lam=0.7)) == 0.7
+    assert filter_config(tempered, EvaluationConfig(model=learned)).lam == 2.5
+    assert filter_config(tempered, EvaluationConfig(model="true")).lam == 1.0
+    run = Evaluation(tempered, EvaluationConfig(model=learned, episodes=1), tmp_path / "e.json")
+    assert run.header["lam"] == 2.5 and run.config.lam == 2.5
+    assert Evaluation(tempered, EvaluationConfig(episodes=1)).header["lam"] == 1.0
+    assert make("target-finding").spec.learned_lam == 2.0 and fp.spec.learned_lam == 1.0
+    with pytest.raises(ValueError, match="learned_lam must be > 0"):
+        ProblemSpec(**{**{f.name: getattr(fp.spec, f.name) for f in dataclasses.fields(ProblemSpec)},
+                       "learned_lam": 0.0})

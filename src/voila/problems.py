@@ -80,6 +80,7 @@ class ProblemSpec:
     collect_episode_length: int | None = None  # steps per collected episode (None: the task's max_steps)
     planner_options: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # planner -> config fields
     filter_options: Mapping[str, Any] = field(default_factory=dict)  # FilterConfig fields other than lam
+    learned_lam: float = 1.0  # lambda of a learned model's weights exp(l / lambda) in filter and planner (the paper's problem-dependent temperature); the true model's exact likelihood keeps 1
     train_override: Mapping[str, Any] = field(default_factory=dict)  # merged into every training profile
     assess_radii: tuple[float, ...] = (0.1,)  # distances (state units) of `voila assess`'s neighbour checks
     held_moves: Callable[[WorldModel], Mapping[str, tuple[torch.Tensor, torch.Tensor]]] | None = None  # world -> name -> (states [M, S], actions [M]) a wall holds in place, for assess's leak check
@@ -107,6 +108,8 @@ class ProblemSpec:
             if not all(0 <= d < dims for d in pair[:2]):
                 raise ValueError(f"{self.name}: belief figures draw state dimensions 0..{dims - 1}, got {pair[:2]} "
                                  f"({pair[2]})")
+        if not self.learned_lam > 0:
+            raise ValueError(f"{self.name}: learned_lam must be > 0, got {self.learned_lam}")
         if self.obs_dtype not in OBS_DTYPES:
             raise ValueError(f"{self.name}: obs_dtype must be one of {OBS_DTYPES}, got {self.obs_dtype!r}")
         for name, split in self.splits.items():

@@ -108,7 +108,7 @@ def run_shipped(cfg: ExperimentConfig, out: Path) -> dict:
     md = (f"{cfg.problem}, shipped model: {cfg.episodes} test runs per model, {cfg.planning_time_s} s planning "
           f"per step\n\n{md}\n")
 
-    figure = belief_figure(cfg, problem, learned, out / "belief_evolution.png",
+    figure = belief_figure(cfg, problem, str(learned.directory), learned, out / "belief_evolution.png",
                            title=f"{cfg.problem}, shipped learned model ({profile}), test run 0")
 
     strip = lambda e: {k: v for k, v in e.items() if k != "per_episode"}  # noqa: E731

@@ -20,7 +20,9 @@ def add_evaluation_options(parser, defaults: EvaluationConfig) -> None:
     parser.add_argument("--seed", type=int, default=defaults.seed, help="episode i uses seed + i")
     parser.add_argument("--particles", dest="num_particles", type=int, default=defaults.num_particles,
                         help="particles of the agent's belief")
-    parser.add_argument("--lam", type=float, default=defaults.lam, help="lambda: temperature of the filter's weights")
+    parser.add_argument("--lam", type=float, default=defaults.lam,
+                        help="lambda: temperature of the filter's and the planner's weights (default: 1 for the true "
+                             "model, the problem's learned_lam for a learned one)")
     parser.add_argument("--device", default=defaults.device, help="torch device of the belief and the planner")
     parser.add_argument("--model-dtype", default=defaults.model_dtype, choices=["float32", "bfloat16"],
                         help="dtype of a learned model's networks (bfloat16 uses AMX / tensor cores)")

@@ -26,7 +26,9 @@ def add_experiment_options(parser, defaults: ExperimentConfig) -> None:
                         help="planner (vopp: the paper's)")
     parser.add_argument("--particles", dest="num_particles", type=int, default=defaults.num_particles,
                         help="belief particles")
-    parser.add_argument("--lam", type=float, default=defaults.lam, help="lambda of the filter")
+    parser.add_argument("--lam", type=float, default=defaults.lam,
+                        help="lambda of the filter's and the planner's weights (default: 1 for the true model, the "
+                             "problem's learned_lam for the learned one)")
     parser.add_argument("--device", default=defaults.device, help="torch device")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--workers", type=int, default=defaults.workers,

@@ -57,7 +57,8 @@ def register(subparsers) -> None:
     parser.add_argument("--seeds", default="0-19", help="the episode seeds of every cell, FIRST-LAST")
     parser.add_argument("--planner", default="vopp", choices=PLANNER_NAMES, help="planner or agent")
     parser.add_argument("--model", default="true", help="'true' or a learned model directory")
-    parser.add_argument("--lam", dest="lam_grid", default=None, metavar="L1,L2,...", help="lambda values (default: 1)")
+    parser.add_argument("--lam", dest="lam_grid", default=None, metavar="L1,L2,...",
+                        help="lambda values (default: 1 for the true model, the problem's learned_lam for a learned one)")
     parser.add_argument("--planning-time", dest="planning_time_s_grid", default=None, metavar="S1,S2,...",
                         help="planning seconds per step (default: 1)")
     parser.add_argument("--particles", dest="num_particles_grid", default=None, metavar="N1,N2,...",

@@ -25,7 +25,7 @@ import hashlib
 import json
 import sys
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, is_dataclass
+from dataclasses import asdict, dataclass, is_dataclass, replace
 from pathlib import Path
 
 import torch
@@ -56,7 +56,7 @@ class EvaluationConfig:
     planning_time_s: float = 1.0  # planning budget per step
     seed: int = 0  # episode i uses seed + i (initial state, noise, filter, planner)
     num_particles: int = 5000  # particles of the agent's belief
-    lam: float = 1.0  # lambda of the SIR filter
+    lam: float | None = None  # lambda of the SIR filter and the planner's branch weights (None: likelihood_temperature's default)
     device: str = "cpu"  # where the belief and the planner run
     model_dtype: str = "float32"  # a learned model's network dtype: "float32" or "bfloat16" (AMX / tensor cores)
     workers: int = 1  # planner processes (VOPP's root parallelisation, VOPPConfig.num_workers)
@@ -146,9 +146,18 @@ def planner_config_options(problem: Problem, config: EvaluationConfig) -> dict:
     return {**problem.spec.planner_options.get(config.planner, {}), **dict(config.planner_options)}
 
 
+def likelihood_temperature(problem: Problem, config: EvaluationConfig) -> float:
+    """lambda of the run: its own, else 1 for the true model (its likelihood is exact) and the
+    problem's ``learned_lam`` for a learned one (InfoNCE leaves the scale of l free)."""
+    if config.lam is not None:
+        return config.lam
+    return 1.0 if config.model == "true" else problem.spec.learned_lam
+
+
 def filter_config(problem: Problem, config: EvaluationConfig) -> FilterConfig:
     """The SIR filter's settings: the problem's defaults, then the run's options and lambda."""
-    return FilterConfig(**{**problem.spec.filter_options, **dict(config.filter_options), "lam": config.lam})
+    return FilterConfig(**{**problem.spec.filter_options, **dict(config.filter_options),
+                           "lam": likelihood_temperature(problem, config)})
 
 
 def _differences(logged: dict, wanted: dict) -> list[str]:
@@ -299,6 +308,7 @@ class Evaluation:
             raise ValueError(f"episodes must be >= 1, got {config.episodes}")
         if json_path is not None and Path(json_path).is_dir():
             raise IsADirectoryError(f"{json_path} is a directory; give the summary a file path")
+        config = replace(config, lam=likelihood_temperature(problem, config))  # the header holds the lambda used
         agent = config.planner in AGENTS
         if agent and config.model_dtype != "float32":
             raise ValueError(f"the model dtype applies to learned world models, not to the {config.planner!r} agent")

@@ -28,7 +28,7 @@ import torch
 
 from voila.agent import run_episode
 from voila.experiments.evaluate import (
-    Evaluation, EvaluationConfig, filter_config, planner_config_options, run_evaluations)
+    Evaluation, EvaluationConfig, filter_config, likelihood_temperature, planner_config_options, run_evaluations)
 from voila.experiments.plots import plot_belief_evolution, plot_learning_curves, plot_observation_strip
 from voila.learning.io import write_text
 from voila.planning import make_planner
@@ -47,7 +47,7 @@ class ExperimentConfig:
     planning_time_s: float = 1.0  # planning budget per step
     planner: str = "vopp"  # planner name
     num_particles: int = 5000  # particles of the agent's belief
-    lam: float = 1.0  # lambda of the SIR filter (and of the planner's branch weights)
+    lam: float | None = None  # lambda of the SIR filter and the planner's branch weights (None: 1 for the true model, the problem's learned_lam for the learned one)
     device: str = "cpu"  # where the models, belief and planner run
     workers: int = 1  # planner processes (VOPP's root parallelisation, VOPPConfig.num_workers)
     planner_options: tuple[tuple[str, object], ...] = ()  # planner config fields over the problem's defaults
@@ -124,12 +124,13 @@ def tables(columns: dict[str, dict]) -> tuple[str, str]:
     return "\n".join(md), buffer.getvalue()
 
 
-def belief_figure(cfg: ExperimentConfig, problem, world_model, path: Path, title: str) -> Path:
-    """Test run 0 of ``cfg``'s planner with ``world_model`` on ``problem`` again, its particles
-    recorded, drawn as a belief-evolution figure at ``path``."""
-    figure_config = EvaluationConfig(planner=cfg.planner, lam=cfg.lam, planner_options=cfg.planner_options,
+def belief_figure(cfg: ExperimentConfig, problem, model: str, world_model, path: Path, title: str) -> Path:
+    """Test run 0 of ``cfg``'s planner with ``world_model`` (of ``model``, "true" or a directory)
+    on ``problem`` again, its particles recorded, drawn as a belief-evolution figure at ``path``."""
+    figure_config = EvaluationConfig(planner=cfg.planner, model=model, lam=cfg.lam, planner_options=cfg.planner_options,
                                      filter_options=cfg.filter_options)
-    planner = make_planner(cfg.planner, problem.task, world_model, seed=cfg.seed, lam=cfg.lam, workers=cfg.workers,
+    planner = make_planner(cfg.planner, problem.task, world_model, seed=cfg.seed,
+                           lam=likelihood_temperature(problem, figure_config), workers=cfg.workers,
                            options=planner_config_options(problem, figure_config))
     belief = problem.initial_belief(cfg.num_particles, generator=torch.Generator(cfg.device).manual_seed(cfg.seed + 2),
                                     device=cfg.device)
@@ -230,10 +231,10 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, runner=None) -> dict:
                          f"{cfg.variant_episodes} test runs\n\n{md}", None))
 
     # figures: one learned-model episode with its particles, the training losses, image observations
-    belief_figure(cfg, first, learned, out / "belief_evolution.png",
+    belief_figure(cfg, first, str(model_dir), learned, out / "belief_evolution.png",
                   title=f"{cfg.problem}, learned model ({cfg.profile}), test run 0")
     for split in _other_world_splits(problem_spec):  # and one in each world the model was not trained in
-        belief_figure(cfg, make(cfg.problem, split=split), learned, out / f"belief_evolution_{split}.png",
+        belief_figure(cfg, make(cfg.problem, split=split), str(model_dir), learned, out / f"belief_evolution_{split}.png",
                       title=f"{cfg.problem}, split {split}, learned model ({cfg.profile}), test run 0")
     plot_learning_curves(model_dir, out / "learning_curves.png")
     if problem_spec.image:

@@ -502,8 +502,8 @@ def _spec():
         filter_options={"parameter_jitter": 0.03, "max_stages": 40},
         # the learned l, fitted on 50K random-walk rows that rarely reach the assets, is surer than
         # it should be there: at lambda 1 the fast model's beliefs at its collisions put the pose and
-        # the boxes 10-40 cm (3-9 sd) off; lambda 2 halves its failures (README)
-        learned_lam=2.0,
+        # the boxes 10-40 cm (3-9 sd) off; lambda 2 and 3 cut its failures from 9 to 4 and 1 (README)
+        learned_lam=3.0,
         null_action=0,  # the lidar does not depend on the action
         action_names=ACTION_NAMES,
         world_variants={"default": {}, "reality": REALITY},

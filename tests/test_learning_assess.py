@@ -211,6 +211,42 @@ def test_held_move_leak_tells_a_world_without_walls_from_the_simulator():
     assert held_move_leak(sim, sim, sets, radius=0.01, samples=2, seed=0)["short walls"]["learned"] == 0.0
 
 
+def test_held_move_coverage_reads_the_data_as_a_model():
+    """Training rows that are the held moves themselves: their nearest rows are held (the data's
+    leak 0) and every move has held rows nearby; rows only far from the walls: the nearest row of
+    each move moved (the data's leak 1) and no held row is nearby. f_T's leaks are binned alike."""
+    from voila.envs.floor_positioning import FloorPositioningWorld, attempted_moves, columns, held_moves
+    from voila.learning.assess import held_move_coverage
+    from voila.learning.data import Dataset
+
+    class NoWalls(FloorPositioningWorld):
+        def sample_next_states(self, states, actions, generator=None):
+            return torch.stack(attempted_moves(*columns(states), actions), dim=1)
+
+    sim = FloorPositioningWorld()
+    sets = held_moves(sim)
+
+    def rows(states, actions):
+        n = states.shape[0]
+        return Dataset(states.float(), actions, sim.sample_next_states(states, actions).float(), torch.zeros(n, 4),
+                       torch.zeros(n, dtype=torch.long), torch.arange(n), torch.zeros(n, dtype=torch.bool),
+                       {"num_actions": 9})
+
+    s, a = sets["short walls"]
+    free = torch.rand(len(a) * 4, 2, generator=torch.Generator().manual_seed(0)) * torch.tensor([0.2, 0.3]) + torch.tensor([0.7, 0.1])
+    seen = rows(torch.cat([s, free.double()]), torch.cat([a, torch.randint(0, 9, (free.shape[0],))]))
+    rep = held_move_coverage(sim, seen, {"short walls": (s, a)}, radius=0.01, coverage_radius=0.05, samples=2, seed=0)
+    v = rep["short walls"]
+    assert v["nearest_neighbour"] == 0.0 and v["learned"] == 0.0 and rep["in_sample"]["learned"] == 0.0
+    assert rep["in_sample"]["rows"] == len(a) and v["by_coverage"]["0"]["moves"] == 0
+    leaky = held_move_coverage(NoWalls(), seen, {"short walls": (s, a)}, 0.01, 0.05, 2, 0)
+    assert leaky["in_sample"]["learned"] == 1.0 and leaky["short walls"]["learned"] == 1.0
+    far = rows(free.double(), torch.arange(free.shape[0]) % 9)
+    rep = held_move_coverage(sim, far, {"short walls": (s, a)}, 0.01, 0.05, 2, 0)
+    assert rep["short walls"]["nearest_neighbour"] == 1.0 and rep["in_sample"]["rows"] == 0
+    assert rep["short walls"]["by_coverage"]["0"]["moves"] == len(a)
+
+
 def test_twin_calibration_is_zero_for_the_exact_likelihood_and_not_for_a_floor_biased_one(fp_data):
     """Twins (the same place on the other floor) that no observation tells apart: the exact
     likelihood gives them equal scores; one that adds 1 nat on the lower floor and N(0, 0.5^2)

@@ -41,7 +41,7 @@ def run(args) -> None:
         raise FileNotFoundError(f"the model's dataset {data_dir!r} is not there; pass --data DIR")
     data = load_dataset(data_dir)
     cfg = meta["train_config"]
-    _, held = data.split(cfg["holdout_fraction"], cfg["seed"])
+    train, held = data.split(cfg["holdout_fraction"], cfg["seed"])
     model = load_world_model(args.model, device=args.device, diffusion=True)
     bf16 = load_world_model(args.model, device=args.device, dtype="bfloat16")
     steps = tuple(int(x) for x in args.ode_steps.split(","))
@@ -50,7 +50,7 @@ def run(args) -> None:
     report = assess(model, problem, held, conditions=args.conditions, samples=args.samples, steps=steps,
                     candidates=args.candidates, observations=args.observations, seed=args.seed, bf16_model=bf16,
                     moment_conditions=args.moment_conditions, moment_samples=args.moment_samples,
-                    moment_ode_steps=args.moment_ode_steps)
+                    moment_ode_steps=args.moment_ode_steps, train=train)
     report["model"] = str(args.model)
     report["fidelity_table"] = fidelity_table(report, problem.spec.observation_names)
     print(json.dumps(report, indent=2))

@@ -356,6 +356,61 @@ def held_move_leak(model: WorldModel, simulator: WorldModel, sets, radius: float
     return out
 
 
+COVERAGE_BINS = (0, 1, 3, 10)  # held training rows near a held move: none, 1-2, 3-9, 10 or more
+
+
+def held_move_coverage(model: WorldModel, train: Dataset, sets, radius: float, coverage_radius: float, samples: int,
+                       seed: int) -> dict:
+    """Whether f_T's leaks at the declared held moves (``ProblemSpec.held_moves``) are the data's:
+
+    - ``in_sample``: f_T's leak on the training rows a wall held (``training.held_rows``), what it was fitted to;
+    - per set, ``nearest_neighbour``: the leak of the data itself read as a model, the share of held
+      moves whose nearest training row with the same action (Euclidean, state units) moved farther
+      than ``radius``;
+    - per set, ``by_coverage``: f_T's leak on the held moves binned by the number of training rows
+      within ``coverage_radius`` with the same action that a wall held (``COVERAGE_BINS``).
+    """
+    from voila.learning.training import held_rows
+
+    g = torch.Generator().manual_seed(seed)
+    s, a, s2 = train.states.double(), train.actions, train.next_states.double()
+    moved = (s2 - s).norm(dim=1) > radius
+    held = held_rows(s2 - s, a, model.num_actions)
+
+    def leak(states, actions) -> torch.Tensor:  # [M, S], [M] -> [M], the share of samples let through
+        sr, ar = _repeat(states, samples), _repeat(actions, samples)
+        with unchecked():
+            learned = model.sample_next_states(sr.float(), ar, generator=g).double()
+        return ((learned - sr).norm(dim=1) > radius).double().view(-1, samples).mean(dim=1)
+
+    out = {"radius": radius, "coverage_radius": coverage_radius, "samples_per_move": samples,
+           "in_sample": {"rows": int(held.sum()), "learned": float(leak(s[held], a[held]).mean()) if held.any() else None}}
+    for name, (states, actions) in sets.items():
+        states = states.double()
+        nn_moved = torch.zeros(states.shape[0], dtype=torch.bool)
+        near_held = torch.zeros(states.shape[0], dtype=torch.long)
+        for act in actions.unique().tolist():
+            rows, mine = torch.nonzero(a == act).squeeze(1), torch.nonzero(actions == act).squeeze(1)
+            if rows.numel() == 0:
+                nn_moved[mine] = True  # no row of this action: nothing tells the data holds it
+                continue
+            d = torch.cdist(states[mine], s[rows])
+            nn_moved[mine] = moved[rows][d.argmin(dim=1)]
+            near_held[mine] = ((d <= coverage_radius) & held[rows][None]).sum(dim=1)
+        learned = leak(states, actions)
+        edges = list(COVERAGE_BINS) + [None]
+        bins = {}
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            m = (near_held >= lo) & (near_held < hi) if hi is not None else near_held >= lo
+            label = f">= {lo}" if hi is None else (f"{lo}" if hi == lo + 1 else f"{lo}-{hi - 1}")
+            bins[label] = {"moves": int(m.sum()), "learned": float(learned[m].mean()) if m.any() else None}
+        out[name] = {"moves": int(states.shape[0]), "learned": float(learned.mean()),
+                     "nearest_neighbour": float(nn_moved.double().mean()), "by_coverage": bins}
+    out["about"] = ("leak shares in [0, 1] (next state farther than radius from the held state); by_coverage: held "
+                    "moves binned by the training rows within coverage_radius, same action, that a wall held")
+    return out
+
+
 def reconstruction(model: LearnedWorldModel, held: Dataset, rows: int, seed: int) -> dict:
     """The image autoencoder on ``rows`` held-out images: mean squared pixel error (pixels in
     [0, 1]) of D(a, E(a, o)) against o, beside the error of the held-out mean image (what a
@@ -479,6 +534,20 @@ def fidelity_table(report: dict, obs_names: tuple[str, ...] = ()) -> str:
             if isinstance(v, dict):
                 rows.append(("f_T", f"held moves let through, {name} ({v['moves']} moves, > {leak['radius']:g})",
                              f"{v['learned']:.1%}", "", f"{v['simulator']:.1%}"))
+    cover = report.get("held_move_coverage")
+    if isinstance(cover, dict):
+        if cover["in_sample"]["learned"] is not None:
+            rows.append(("f_T", f"training rows a wall held, let through ({cover['in_sample']['rows']} rows, in sample)",
+                         f"{cover['in_sample']['learned']:.1%}", "", "0.0%"))
+        for name, v in cover.items():
+            if isinstance(v, dict) and "by_coverage" in v:
+                rows.append(("f_T", f"held moves let through, {name}, the data's nearest row (same action) as the model",
+                             f"{v['nearest_neighbour']:.1%}", "", "0.0%"))
+                bins = v["by_coverage"]
+                rows.append(("f_T", f"held moves let through, {name}, by held training rows within "
+                                    f"{cover['coverage_radius']:g}: {' / '.join(bins)}",
+                             " / ".join("-" if b["learned"] is None else f"{b['learned']:.0%} ({b['moves']})"
+                                        for b in bins.values()), "", "0.0%"))
     for split, v in report.get("terminal_agreement", {}).items():
         if isinstance(v, dict) and v.get("failures_let_through") is not None:
             rows.append(("f_T", f"failed moves (collisions) let through, {split} ({v['failures']} moves)",
@@ -498,9 +567,10 @@ def fidelity_table(report: dict, obs_names: tuple[str, ...] = ()) -> str:
 def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions: int = 200, samples: int = 64,
            steps: tuple[int, ...] = DEFAULT_STEPS, candidates: int = 64, observations: int = 2048, seed: int = 0,
            bf16_model: LearnedWorldModel | None = None, moment_conditions: int = 400, moment_samples: int = 256,
-           moment_ode_steps: int = 25, terminal_transitions: int = 2000) -> dict:
+           moment_ode_steps: int = 25, terminal_transitions: int = 2000, train: Dataset | None = None) -> dict:
     """Everything ``voila assess`` reports (see the module docstring), against ``problem.simulator``
-    with ``problem.spec``'s radii and state kinds."""
+    with ``problem.spec``'s radii and state kinds; ``train`` (the rows the model was fitted to)
+    adds the held moves' coverage by the data (:func:`held_move_coverage`)."""
     t0 = time.perf_counter()
     spec, simulator = problem.spec, problem.simulator
     kinds, radii = tuple(spec.state_kinds), tuple(spec.assess_radii)
@@ -528,6 +598,10 @@ def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions
                                                    moment_ode_steps, seed + 13),
         "held_move_leak": (held_move_leak(model, simulator, spec.held_moves(simulator), min(radii), 8, seed + 17)
                            if spec.held_moves else f"{spec.name} declares no held moves (ProblemSpec.held_moves)"),
+        "held_move_coverage": (held_move_coverage(model, train, spec.held_moves(simulator), min(radii), max(radii), 8,
+                                                  seed + 37)
+                               if spec.held_moves and train is not None else
+                               "no held moves declared (ProblemSpec.held_moves) or no training rows given"),
         "twin_calibration": (twin_calibration(model, simulator, held, spec.observation_twin, observations,
                                               exact is not None, seed + 19)
                              if spec.observation_twin else

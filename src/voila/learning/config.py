@@ -65,9 +65,11 @@ class TrainConfig:
     latent_dim: int = 64  # dim of the image latent z (paper: 64)
     time_dim: int = 32  # sinusoidal features of tau fed to the denoisers
     fourier_features: int = 0  # random Fourier features of the condition s of the transition samplers (0 = off)
-    fourier_scale: float = 2.0  # std of their frequencies, in cycles per normalised unit
+    fourier_scale: float = 2.0  # their frequencies, in cycles per normalised unit: the std ("gaussian") or the highest ("axes")
+    fourier_layout: str = "gaussian"  # "gaussian": random directions; "axes": geometric frequencies along each dimension (nets.FourierFeatures)
     observation_fourier_features: int | None = None  # the same for s' of mu and the observation samplers (None: fourier_features)
-    observation_fourier_scale: float | None = None  # the std of their frequencies (None: fourier_scale)
+    observation_fourier_scale: float | None = None  # their frequency scale (None: fourier_scale)
+    observation_fourier_layout: str | None = None  # their layout (None: fourier_layout)
     transition_held_boost: float = 1.0  # rows where an action that usually moves the state left it unchanged (a wall held it) are drawn this many times as often by v_T and f_T
     distill_ode_steps: int = 25  # DDIM steps of the teacher when making distillation targets
     distill_targets_per_row: int = 4  # ODE targets per training row, each with a fresh omega
@@ -133,9 +135,11 @@ PAPER = TrainConfig(
     distill_ode_steps=25,
     distill_targets_per_row=2,
     fourier_features=128,
-    fourier_scale=3.0,
+    fourier_scale=16.0,
+    fourier_layout="axes",
     observation_fourier_features=128,
     observation_fourier_scale=0.5,
+    observation_fourier_layout="gaussian",
     transition_held_boost=10.0,
 )
 
@@ -152,9 +156,11 @@ FAST = TrainConfig(
     distill_targets_per_row=2,
     likelihood_group=4,
     fourier_features=128,
-    fourier_scale=1.5,
+    fourier_scale=1.0,
+    fourier_layout="axes",
     observation_fourier_features=128,
     observation_fourier_scale=0.5,
+    observation_fourier_layout="gaussian",
     transition_held_boost=10.0,
 )
 

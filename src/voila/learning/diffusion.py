@@ -46,8 +46,8 @@ class DiffusionSampler(ConditionalModel):
     """
 
     def __init__(self, cond_dim: int, x_dim: int, num_actions: int, width: int, num_layers: int, time_dim: int = 32,
-                 fourier: int = 0, fourier_scale: float = 1.0):
-        super().__init__(cond_dim, x_dim, num_actions, fourier, fourier_scale)
+                 fourier: int = 0, fourier_scale: float = 1.0, fourier_layout: str = "gaussian"):
+        super().__init__(cond_dim, x_dim, num_actions, fourier, fourier_scale, fourier_layout=fourier_layout)
         self.time_dim = time_dim
         self.denoiser = ConditionedMLP(self.features.out_dim + x_dim + time_dim, num_actions, x_dim, width, num_layers)
 

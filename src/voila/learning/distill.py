@@ -23,8 +23,9 @@ class DistilledSampler(ConditionalModel):
     """
 
     def __init__(self, cond_dim: int, x_dim: int, num_actions: int, width: int, num_layers: int,
-                 fourier: int = 0, fourier_scale: float = 1.0):
-        super().__init__(cond_dim, x_dim, num_actions, fourier, fourier_scale, feature_seed=1)
+                 fourier: int = 0, fourier_scale: float = 1.0, fourier_layout: str = "gaussian"):
+        super().__init__(cond_dim, x_dim, num_actions, fourier, fourier_scale, feature_seed=1,
+                         fourier_layout=fourier_layout)
         self.net = ConditionedMLP(self.features.out_dim + x_dim, num_actions, x_dim, width, num_layers)
 
     def copy_normalizers(self, teacher: DiffusionSampler) -> None:

@@ -67,22 +67,40 @@ def sinusoidal_embedding(tau: torch.Tensor, dim: int, max_period: float = 1000.0
 
 
 class FourierFeatures(nn.Module):
-    """Random Fourier features of a normalised condition (Tancik et al. 2020): ``[B, C] -> [B, C + F]``.
+    """Fourier features of a normalised condition (Tancik et al. 2020): ``[B, C] -> [B, C + 2K]``.
 
-    ``[c; sin(2 pi c W); cos(2 pi c W)]`` with a fixed ``W [C, F/2] ~ N(0, scale^2)`` (a buffer, saved
-    with the weights). They let an MLP represent sharp changes in c (walls, where a move is
-    blocked or a distance reading jumps) that plain MLPs smooth over. ``num == 0``: identity.
+    ``[c; sin(2 pi c W); cos(2 pi c W)]`` with a fixed ``W [C, K]`` (a buffer, saved with the
+    weights). They let an MLP represent sharp changes in c (walls, where a move is blocked or a
+    distance reading jumps) that plain MLPs smooth over. ``num == 0``: identity. ``layout``:
+
+    - ``"gaussian"``: ``K = num // 2`` random directions, ``W ~ N(0, scale^2)``;
+    - ``"axes"``: ``K = (num // 2 // C) * C``, each column on one dimension of c, ``num // 2 // C``
+      frequencies per dimension, geometric from 0.25 to ``scale`` cycles per normalised unit (a
+      change along one axis, e.g. a wall parallel to it, needs no mix of directions).
     """
 
-    def __init__(self, dim: int, num: int = 0, scale: float = 1.0, seed: int = 0):
+    LAYOUTS = ("gaussian", "axes")
+
+    def __init__(self, dim: int, num: int = 0, scale: float = 1.0, seed: int = 0, layout: str = "gaussian"):
         super().__init__()
-        self.dim, self.num, self.scale = dim, num, scale
-        w = torch.randn(dim, num // 2, generator=torch.Generator().manual_seed(seed)) * scale
+        if layout not in self.LAYOUTS:
+            raise ValueError(f"unknown Fourier feature layout {layout!r}; known: {', '.join(self.LAYOUTS)}")
+        self.dim, self.num, self.scale, self.layout = dim, num, scale, layout
+        if layout == "gaussian" or num == 0:
+            w = torch.randn(dim, num // 2, generator=torch.Generator().manual_seed(seed)) * scale
+        else:
+            per_dim = num // 2 // dim
+            if per_dim < 1:
+                raise ValueError(f"'axes' Fourier features need num >= 2 x the condition's {dim} dimensions, got {num}")
+            if scale <= 0.25:
+                raise ValueError(f"'axes' Fourier features run from 0.25 to scale cycles per unit; scale must exceed 0.25, got {scale}")
+            freqs = torch.logspace(math.log10(0.25), math.log10(scale), per_dim)
+            w = torch.kron(torch.eye(dim), freqs[None])  # [C, C * per_dim], row d holds dimension d's block
         self.register_buffer("w", w)
 
     @property
     def out_dim(self) -> int:
-        return self.dim + 2 * (self.num // 2)
+        return self.dim + 2 * self.w.shape[1]
 
     def forward(self, c: torch.Tensor) -> torch.Tensor:
         if self.num == 0:
@@ -143,12 +161,12 @@ class ConditionalModel(nn.Module):
     Subclasses add their network."""
 
     def __init__(self, cond_dim: int, x_dim: int, num_actions: int, fourier: int = 0, fourier_scale: float = 1.0,
-                 feature_seed: int = 0):
+                 feature_seed: int = 0, fourier_layout: str = "gaussian"):
         super().__init__()
         self.cond_dim, self.x_dim, self.num_actions = cond_dim, x_dim, num_actions
         self.cond_norm = Normalizer(cond_dim)
         self.x_norm = Normalizer(x_dim)
-        self.features = FourierFeatures(cond_dim, fourier, fourier_scale, seed=feature_seed)
+        self.features = FourierFeatures(cond_dim, fourier, fourier_scale, seed=feature_seed, layout=fourier_layout)
 
     def fit_normalizers(self, c: torch.Tensor, x: torch.Tensor, robust_x: bool = False) -> None:
         """Dataset statistics of c and x (of x robust ones where ``robust_x``, see ``Normalizer.fit``)."""
@@ -158,4 +176,5 @@ class ConditionalModel(nn.Module):
     def _config(self, mlp: ConditionedMLP) -> dict:
         return {"cond_dim": self.cond_dim, "x_dim": self.x_dim, "num_actions": self.num_actions,
                 "width": mlp.width, "num_layers": mlp.num_layers,
-                "fourier": self.features.num, "fourier_scale": self.features.scale}
+                "fourier": self.features.num, "fourier_scale": self.features.scale,
+                "fourier_layout": self.features.layout}

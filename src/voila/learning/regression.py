@@ -23,8 +23,9 @@ class MeanRegressor(ConditionalModel):
     ``num_layers`` x ``width`` over ``[phi(c_norm); onehot(a)]`` (phi optional Fourier features)."""
 
     def __init__(self, cond_dim: int, x_dim: int, num_actions: int, width: int, num_layers: int,
-                 fourier: int = 0, fourier_scale: float = 1.0):
-        super().__init__(cond_dim, x_dim, num_actions, fourier, fourier_scale, feature_seed=2)
+                 fourier: int = 0, fourier_scale: float = 1.0, fourier_layout: str = "gaussian"):
+        super().__init__(cond_dim, x_dim, num_actions, fourier, fourier_scale, feature_seed=2,
+                         fourier_layout=fourier_layout)
         self.net = ConditionedMLP(self.features.out_dim, num_actions, x_dim, width, num_layers)
 
     def forward_normalized(self, c: torch.Tensor, a: torch.Tensor) -> torch.Tensor:

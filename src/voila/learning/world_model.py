@@ -156,14 +156,15 @@ def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
     c = {}
     td, tf = cfg.transition_diffusion, cfg.transition_distilled
     od, of, lc, ac = cfg.observation_diffusion, cfg.observation_distilled, cfg.likelihood, cfg.autoencoder
-    ff = {"fourier": cfg.fourier_features, "fourier_scale": cfg.fourier_scale}
+    ff = {"fourier": cfg.fourier_features, "fourier_scale": cfg.fourier_scale, "fourier_layout": cfg.fourier_layout}
     c["transition_diffusion"] = DiffusionSampler(S, x_t, A, td.width, td.num_layers, cfg.time_dim, **ff)
     c["transition_distilled"] = DistilledSampler(S, x_t, A, tf.width, tf.num_layers, **ff)
     if image:
         c["autoencoder"] = ConvObservationAutoencoder(obs_shape, A, cfg.latent_dim, ac.width, ac.num_layers)
     obs_fourier = cfg.fourier_features if cfg.observation_fourier_features is None else cfg.observation_fourier_features
     obs_scale = cfg.fourier_scale if cfg.observation_fourier_scale is None else cfg.observation_fourier_scale
-    ff = {"fourier": obs_fourier, "fourier_scale": obs_scale}
+    obs_layout = cfg.fourier_layout if cfg.observation_fourier_layout is None else cfg.observation_fourier_layout
+    ff = {"fourier": obs_fourier, "fourier_scale": obs_scale, "fourier_layout": obs_layout}
     if cfg.observation_mean is not None:
         mc = cfg.observation_mean
         c["observation_mean"] = MeanRegressor(S_o, x_o, A, mc.width, mc.num_layers, **ff)

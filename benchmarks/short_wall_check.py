@@ -8,7 +8,7 @@ and does a robot that starts beside a wall get past it?
    the goal on the other side, the belief concentrated on the true state, at most 45 steps at
    1 s a step; how many reach the goal.
 
-Usage: python benchmarks/short_wall_check.py MODEL_DIR [--runs-per-start 1] [--json PATH]
+Usage: python benchmarks/short_wall_check.py MODEL_DIR [--runs-per-start 1] [--first-seed 0] [--json PATH]
 """
 
 import argparse
@@ -32,6 +32,7 @@ def main() -> None:
     ap.add_argument("model")
     ap.add_argument("--samples", type=int, default=8, help="f_T samples per blocked move")
     ap.add_argument("--runs-per-start", type=int, default=0)
+    ap.add_argument("--first-seed", type=int, default=0, help="the runs' seeds are first-seed, first-seed + 1, ...")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -43,7 +44,7 @@ def main() -> None:
     leak = float(((samples - rep_s).norm(dim=1) > 0.02).float().mean())
     report = {"model": args.model, "wall_blocked_moves": int(states.shape[0]), "samples_per_move": args.samples,
               "leak": leak, "runs": []}
-    for seed in range(args.runs_per_start):
+    for seed in range(args.first_seed, args.first_seed + args.runs_per_start):
         for x0, y0 in STARTS:
             g = torch.Generator().manual_seed(seed)
             belief = ParticleBelief(torch.tensor([[x0, y0]]) + 0.003 * torch.randn(5000, 2, generator=g))

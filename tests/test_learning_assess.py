@@ -211,12 +211,11 @@ def test_held_move_leak_tells_a_world_without_walls_from_the_simulator():
     assert held_move_leak(sim, sim, sets, radius=0.01, samples=2, seed=0)["short walls"]["learned"] == 0.0
 
 
-def test_held_move_coverage_reads_the_data_as_a_model():
+def test_held_move_leak_with_training_rows_reads_the_data_as_a_model():
     """Training rows that are the held moves themselves: their nearest rows are held (the data's
     leak 0) and every move has held rows nearby; rows only far from the walls: the nearest row of
     each move moved (the data's leak 1) and no held row is nearby. f_T's leaks are binned alike."""
     from voila.envs.floor_positioning import FloorPositioningWorld, attempted_moves, columns, held_moves
-    from voila.learning.assess import held_move_coverage
     from voila.learning.data import Dataset
 
     class NoWalls(FloorPositioningWorld):
@@ -235,14 +234,15 @@ def test_held_move_coverage_reads_the_data_as_a_model():
     s, a = sets["short walls"]
     free = torch.rand(len(a) * 4, 2, generator=torch.Generator().manual_seed(0)) * torch.tensor([0.2, 0.3]) + torch.tensor([0.7, 0.1])
     seen = rows(torch.cat([s, free.double()]), torch.cat([a, torch.randint(0, 9, (free.shape[0],))]))
-    rep = held_move_coverage(sim, seen, {"short walls": (s, a)}, radius=0.01, coverage_radius=0.05, samples=2, seed=0)
+    rep = held_move_leak(sim, sim, {"short walls": (s, a)}, radius=0.01, samples=2, seed=0, train=seen,
+                         coverage_radius=0.05)
     v = rep["short walls"]
     assert v["nearest_neighbour"] == 0.0 and v["learned"] == 0.0 and rep["in_sample"]["learned"] == 0.0
     assert rep["in_sample"]["rows"] == len(a) and v["by_coverage"]["0"]["moves"] == 0
-    leaky = held_move_coverage(NoWalls(), seen, {"short walls": (s, a)}, 0.01, 0.05, 2, 0)
+    leaky = held_move_leak(NoWalls(), sim, {"short walls": (s, a)}, 0.01, 2, 0, train=seen, coverage_radius=0.05)
     assert leaky["in_sample"]["learned"] == 1.0 and leaky["short walls"]["learned"] == 1.0
     far = rows(free.double(), torch.arange(free.shape[0]) % 9)
-    rep = held_move_coverage(sim, far, {"short walls": (s, a)}, 0.01, 0.05, 2, 0)
+    rep = held_move_leak(sim, sim, {"short walls": (s, a)}, 0.01, 2, 0, train=far, coverage_radius=0.05)
     assert rep["short walls"]["nearest_neighbour"] == 1.0 and rep["in_sample"]["rows"] == 0
     assert rep["short walls"]["by_coverage"]["0"]["moves"] == len(a)
 
@@ -273,17 +273,18 @@ def test_the_fidelity_table_reports_every_measure(fp_data, tmp_path):
     problem, data = voila.make("floor-positioning"), fp_data
     cfg = FAST.override(TINY)
     train_world_model(data, tmp_path, cfg)
-    _, held = data.split(cfg.holdout_fraction, cfg.seed)
+    train, held = data.split(cfg.holdout_fraction, cfg.seed)
     rep = assess(load_world_model(tmp_path, diffusion=True), problem, held, moment_conditions=30, moment_samples=64,
-                 moment_ode_steps=3, **SMALL)
+                 moment_ode_steps=3, train=train, **SMALL)
     om = rep["observation_moments"]
     assert len(om["simulator_sd"]) == 4 and all(abs(v - 0.01) < 0.002 for v in om["simulator_sd"])
     assert all(v < 0.003 for v in om["simulator_floor"])  # 64 samples of sd 0.01: ~0.0008
     assert set(om) >= {"distilled", "diffusion_3_steps"}
     table = fidelity_table(rep, problem.spec.observation_names)
-    for text in ("(left, down, right, up)", "short walls", "middle wall", "free moves within 0.01", "l(s') - l(twin)"):
+    for text in ("(left, down, right, up)", "short walls", "middle wall", "free moves within 0.01", "l(s') - l(twin)",
+                 "in sample", "the data's nearest row", "by held training rows within 0.05"):
         assert text in table, text
-    assert len(table.splitlines()) == 2 + 3 + 2 + 3 + 1
+    assert len(table.splitlines()) == 2 + 3 + 2 + 1 + 2 * 2 + 3 + 1
 
 
 def test_terminal_agreement_skips_a_world_with_states_the_model_lacks():

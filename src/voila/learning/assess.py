@@ -338,77 +338,74 @@ def observation_moments(model: LearnedWorldModel, simulator: WorldModel, held: D
     return out
 
 
-def held_move_leak(model: WorldModel, simulator: WorldModel, sets, radius: float, samples: int, seed: int) -> dict:
-    """Per named set of held moves ``{name: (states [M, S], actions [M])}`` (``ProblemSpec.held_moves``):
-    the share of ``samples`` f_T draws per move that end farther than ``radius`` from the state
-    the world holds them at, beside the simulator's share."""
-    g = torch.Generator().manual_seed(seed)
-    out = {"radius": radius, "samples_per_move": samples}
-    for name, (states, actions) in sets.items():
-        sr, ar = _repeat(states, samples), _repeat(actions, samples)
-        with unchecked():
-            learned = model.sample_next_states(sr.float(), ar, generator=g).double()
-            sim = simulator.sample_next_states(sr.double(), ar, generator=g)
-        out[name] = {"moves": int(states.shape[0]),
-                     "learned": float(((learned - sr.double()).norm(dim=1) > radius).double().mean()),
-                     "simulator": float(((sim - sr.double()).norm(dim=1) > radius).double().mean())}
-    out["about"] = "set -> share in [0, 1] of next states farther than radius (state units) from the state a wall holds"
-    return out
-
-
 COVERAGE_BINS = (0, 1, 3, 10)  # held training rows near a held move: none, 1-2, 3-9, 10 or more
 
 
-def held_move_coverage(model: WorldModel, train: Dataset, sets, radius: float, coverage_radius: float, samples: int,
-                       seed: int) -> dict:
-    """Whether f_T's leaks at the declared held moves (``ProblemSpec.held_moves``) are the data's:
+def held_move_leak(model: WorldModel, simulator: WorldModel, sets, radius: float, samples: int, seed: int,
+                   train: Dataset | None = None, coverage_radius: float | None = None) -> dict:
+    """Per named set of held moves ``{name: (states [M, S], actions [M])}`` (``ProblemSpec.held_moves``):
+    the share of ``samples`` f_T draws per move that end farther than ``radius`` from the state
+    the world holds them at, beside the simulator's share.
 
-    - ``in_sample``: f_T's leak on the training rows a wall held (``training.held_rows``), what it was fitted to;
-    - per set, ``nearest_neighbour``: the leak of the data itself read as a model, the share of held
-      moves whose nearest training row with the same action (Euclidean, state units) moved farther
-      than ``radius``;
-    - per set, ``by_coverage``: f_T's leak on the held moves binned by the number of training rows
-      within ``coverage_radius`` with the same action that a wall held (``COVERAGE_BINS``).
-    """
-    from voila.learning.training import held_rows
-
+    With ``train`` (the rows the model was fitted to), whether the leaks are the data's:
+    ``in_sample``, f_T's leak on the training rows a wall held (``training.held_rows``); per set,
+    ``nearest_neighbour``, the leak of the data read as a model (the share of held moves whose
+    nearest training row with the same action, Euclidean in state units, moved farther than
+    ``radius``), and ``by_coverage``, f_T's leak binned by the number of training rows within
+    ``coverage_radius`` with the same action that a wall held (``COVERAGE_BINS``)."""
+    if train is not None and coverage_radius is None:
+        raise ValueError("held_move_leak with training rows needs coverage_radius (state units)")
     g = torch.Generator().manual_seed(seed)
-    s, a, s2 = train.states.double(), train.actions, train.next_states.double()
-    moved = (s2 - s).norm(dim=1) > radius
-    held = held_rows(s2 - s, a, model.num_actions)
 
-    def leak(states, actions) -> torch.Tensor:  # [M, S], [M] -> [M], the share of samples let through
-        sr, ar = _repeat(states, samples), _repeat(actions, samples)
+    def shares(wm: WorldModel, states, actions, dtype) -> torch.Tensor:  # -> [M], the share of draws let through
+        sr, ar = _repeat(states.double(), samples), _repeat(actions, samples)
         with unchecked():
-            learned = model.sample_next_states(sr.float(), ar, generator=g).double()
-        return ((learned - sr).norm(dim=1) > radius).double().view(-1, samples).mean(dim=1)
+            s2 = wm.sample_next_states(sr.to(dtype), ar, generator=g).double()
+        return ((s2 - sr).norm(dim=1) > radius).double().view(-1, samples).mean(dim=1)
 
-    out = {"radius": radius, "coverage_radius": coverage_radius, "samples_per_move": samples,
-           "in_sample": {"rows": int(held.sum()), "learned": float(leak(s[held], a[held]).mean()) if held.any() else None}}
+    out = {"radius": radius, "samples_per_move": samples}
+    if train is not None:
+        from voila.learning.training import held_rows
+
+        s, a = train.states.double(), train.actions
+        moved = (train.next_states.double() - s).norm(dim=1) > radius
+        held = held_rows(train.next_states.double() - s, a, model.num_actions)
+        out["coverage_radius"] = coverage_radius
+        out["in_sample"] = {"rows": int(held.sum()),
+                            "learned": float(shares(model, s[held], a[held], torch.float32).mean()) if held.any() else None}
     for name, (states, actions) in sets.items():
-        states = states.double()
-        nn_moved = torch.zeros(states.shape[0], dtype=torch.bool)
-        near_held = torch.zeros(states.shape[0], dtype=torch.long)
-        for act in actions.unique().tolist():
-            rows, mine = torch.nonzero(a == act).squeeze(1), torch.nonzero(actions == act).squeeze(1)
-            if rows.numel() == 0:
-                nn_moved[mine] = True  # no row of this action: nothing tells the data holds it
-                continue
+        learned = shares(model, states, actions, torch.float32)
+        entry = {"moves": int(states.shape[0]), "learned": float(learned.mean()),
+                 "simulator": float(shares(simulator, states, actions, torch.float64).mean())}
+        if train is not None:
+            entry.update(_coverage(states.double(), actions, s, a, moved, held, learned, coverage_radius))
+        out[name] = entry
+    out["about"] = ("set -> share in [0, 1] of next states farther than radius (state units) from the state a wall "
+                    "holds; by_coverage: held moves binned by the training rows within coverage_radius, same "
+                    "action, that a wall held")
+    return out
+
+
+def _coverage(states, actions, s, a, moved, held, learned, coverage_radius: float, chunk: int = 1024) -> dict:
+    """``nearest_neighbour`` and ``by_coverage`` of :func:`held_move_leak` for one set of held
+    moves ``states [M, S], actions [M]`` against training rows ``s [N, S], a [N]`` (``moved``,
+    ``held [N]`` bool) and f_T's per-move leak ``learned [M]``; distances in chunks of moves."""
+    nn_moved = torch.ones(states.shape[0], dtype=torch.bool)  # no row of the action: nothing says it is held
+    near_held = torch.zeros(states.shape[0], dtype=torch.long)
+    for act in actions.unique().tolist():
+        rows = torch.nonzero(a == act).squeeze(1)
+        if rows.numel() == 0:
+            continue
+        for mine in torch.nonzero(actions == act).squeeze(1).split(chunk):
             d = torch.cdist(states[mine], s[rows])
             nn_moved[mine] = moved[rows][d.argmin(dim=1)]
             near_held[mine] = ((d <= coverage_radius) & held[rows][None]).sum(dim=1)
-        learned = leak(states, actions)
-        edges = list(COVERAGE_BINS) + [None]
-        bins = {}
-        for lo, hi in zip(edges[:-1], edges[1:]):
-            m = (near_held >= lo) & (near_held < hi) if hi is not None else near_held >= lo
-            label = f">= {lo}" if hi is None else (f"{lo}" if hi == lo + 1 else f"{lo}-{hi - 1}")
-            bins[label] = {"moves": int(m.sum()), "learned": float(learned[m].mean()) if m.any() else None}
-        out[name] = {"moves": int(states.shape[0]), "learned": float(learned.mean()),
-                     "nearest_neighbour": float(nn_moved.double().mean()), "by_coverage": bins}
-    out["about"] = ("leak shares in [0, 1] (next state farther than radius from the held state); by_coverage: held "
-                    "moves binned by the training rows within coverage_radius, same action, that a wall held")
-    return out
+    bins = {}
+    for lo, hi in zip(COVERAGE_BINS, COVERAGE_BINS[1:] + (None,)):
+        m = near_held >= lo if hi is None else (near_held >= lo) & (near_held < hi)
+        label = f">= {lo}" if hi is None else (f"{lo}" if hi == lo + 1 else f"{lo}-{hi - 1}")
+        bins[label] = {"moves": int(m.sum()), "learned": float(learned[m].mean()) if m.any() else None}
+    return {"nearest_neighbour": float(nn_moved.double().mean()), "by_coverage": bins}
 
 
 def reconstruction(model: LearnedWorldModel, held: Dataset, rows: int, seed: int) -> dict:
@@ -531,21 +528,20 @@ def fidelity_table(report: dict, obs_names: tuple[str, ...] = ()) -> str:
     leak = report.get("held_move_leak")
     if isinstance(leak, dict):
         for name, v in leak.items():
-            if isinstance(v, dict):
+            if isinstance(v, dict) and "moves" in v:
                 rows.append(("f_T", f"held moves let through, {name} ({v['moves']} moves, > {leak['radius']:g})",
                              f"{v['learned']:.1%}", "", f"{v['simulator']:.1%}"))
-    cover = report.get("held_move_coverage")
-    if isinstance(cover, dict):
-        if cover["in_sample"]["learned"] is not None:
-            rows.append(("f_T", f"training rows a wall held, let through ({cover['in_sample']['rows']} rows, in sample)",
-                         f"{cover['in_sample']['learned']:.1%}", "", "0.0%"))
-        for name, v in cover.items():
+    if isinstance(leak, dict) and "in_sample" in leak:
+        if leak["in_sample"]["learned"] is not None:
+            rows.append(("f_T", f"training rows a wall held, let through ({leak['in_sample']['rows']} rows, in sample)",
+                         f"{leak['in_sample']['learned']:.1%}", "", "0.0%"))
+        for name, v in leak.items():
             if isinstance(v, dict) and "by_coverage" in v:
                 rows.append(("f_T", f"held moves let through, {name}, the data's nearest row (same action) as the model",
                              f"{v['nearest_neighbour']:.1%}", "", "0.0%"))
                 bins = v["by_coverage"]
                 rows.append(("f_T", f"held moves let through, {name}, by held training rows within "
-                                    f"{cover['coverage_radius']:g}: {' / '.join(bins)}",
+                                    f"{leak['coverage_radius']:g}: {' / '.join(bins)}",
                              " / ".join("-" if b["learned"] is None else f"{b['learned']:.0%} ({b['moves']})"
                                         for b in bins.values()), "", "0.0%"))
     for split, v in report.get("terminal_agreement", {}).items():
@@ -570,7 +566,7 @@ def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions
            moment_ode_steps: int = 25, terminal_transitions: int = 2000, train: Dataset | None = None) -> dict:
     """Everything ``voila assess`` reports (see the module docstring), against ``problem.simulator``
     with ``problem.spec``'s radii and state kinds; ``train`` (the rows the model was fitted to)
-    adds the held moves' coverage by the data (:func:`held_move_coverage`)."""
+    adds the held moves' coverage by the data (:func:`held_move_leak`)."""
     t0 = time.perf_counter()
     spec, simulator = problem.spec, problem.simulator
     kinds, radii = tuple(spec.state_kinds), tuple(spec.assess_radii)
@@ -596,12 +592,9 @@ def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions
         "likelihood": likelihood_ranking(scorers, held, kinds, radii, candidates, observations, exact, seed + 1),
         "observation_moments": observation_moments(model, simulator, held, moment_conditions, moment_samples,
                                                    moment_ode_steps, seed + 13),
-        "held_move_leak": (held_move_leak(model, simulator, spec.held_moves(simulator), min(radii), 8, seed + 17)
+        "held_move_leak": (held_move_leak(model, simulator, spec.held_moves(simulator), min(radii), 8, seed + 17,
+                                          train=train, coverage_radius=max(radii))
                            if spec.held_moves else f"{spec.name} declares no held moves (ProblemSpec.held_moves)"),
-        "held_move_coverage": (held_move_coverage(model, train, spec.held_moves(simulator), min(radii), max(radii), 8,
-                                                  seed + 37)
-                               if spec.held_moves and train is not None else
-                               "no held moves declared (ProblemSpec.held_moves) or no training rows given"),
         "twin_calibration": (twin_calibration(model, simulator, held, spec.observation_twin, observations,
                                               exact is not None, seed + 19)
                              if spec.observation_twin else

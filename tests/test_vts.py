@@ -303,6 +303,8 @@ def test_voila_evaluate_runs_the_vts_agent_on_the_planners_seeds(tmp_path, monke
     assert summary["config"]["planner"] == "vts" and summary["config"]["planning_time_s"] == 0.05
     assert 0.05 <= summary["planning_time_per_step_mean"] < 0.5
 
+    assert main([*args, "--particles", "300"]) == 2  # VOiLA's belief size: the agent's filter has its own
+    assert "--planner-option num_particles=100" in capsys.readouterr().err
     (run / "agent.json").write_text(json.dumps({"simulations": 2, "filter": "sir"}))  # how the agent acts
     assert main(args) == 2  # another agent: the log of the first run is not resumed
     assert "logs episodes of another run (its model_fingerprint differ" in capsys.readouterr().err

@@ -318,6 +318,10 @@ class Evaluation:
             raise ValueError(f"the model dtype applies to learned world models, not to the {config.planner!r} agent")
         if agent and config.workers != 1:
             raise ValueError(f"workers apply to planners, not to the {config.planner!r} agent")
+        if agent and config.num_particles != EvaluationConfig.num_particles:
+            raise ValueError(f"the particle count applies to VOiLA's belief, not to the {config.planner!r} agent "
+                             "(VTS's own filter: the planner option num_particles, e.g. "
+                             "--planner-option num_particles=100)")
         if agent:
             # a missing agent, one of another problem, or a bad option fails here
             episode_runner(problem, config.planner, config.model, config.planning_time_s, dict(config.planner_options))

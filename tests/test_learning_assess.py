@@ -282,9 +282,11 @@ def test_the_fidelity_table_reports_every_measure(fp_data, tmp_path):
     assert set(om) >= {"distilled", "diffusion_3_steps"}
     table = fidelity_table(rep, problem.spec.observation_names)
     for text in ("(left, down, right, up)", "short walls", "middle wall", "free moves within 0.01", "l(s') - l(twin)",
-                 "in sample", "the data's nearest row", "by held training rows within 0.05"):
+                 "in sample", "the data's nearest row", "by held training rows within 0.05",
+                 "f_T draws (the filter's particles", "among 8 candidates, shuffled", "among 8 candidates, nearby 0.025"):
         assert text in table, text
-    assert len(table.splitlines()) == 2 + 3 + 2 + 1 + 2 * 2 + 3 + 1
+    # header, f_Z, held moves, in sample, by coverage, free moves, twins, temperatures (filter, shuffled, 3 radii)
+    assert len(table.splitlines()) == 2 + 3 + 2 + 1 + 2 * 2 + 3 + 1 + 1 + 4
 
 
 def test_terminal_agreement_skips_a_world_with_states_the_model_lacks():
@@ -307,3 +309,43 @@ def test_terminal_agreement_skips_a_world_with_states_the_model_lacks():
         sd = math.sqrt(max(d[floor] * (1 - d[floor]), 0.01) * 2 / n)
         assert abs(d[ours] - d[floor]) < 4 * sd, (ours, d)
     assert 0 < d["failures_let_through_simulator"] < 0.3, d  # slips stop some moves short of the obstacle
+
+
+class Sharpened(Shifted):
+    """The exact likelihood times ``factor`` (a likelihood ``factor`` times too sure of itself)."""
+
+    def __init__(self, world: WorldModel, factor: float):
+        super().__init__(world, (0.0,) * world.state_dim)
+        self.factor = factor
+
+    def log_likelihood(self, next_states, actions, observations):
+        return self.factor * self.world.log_likelihood(next_states, actions, observations)
+
+
+def test_likelihood_temperature_recovers_how_much_too_sharp_a_likelihood_is(toy_data):
+    """The calibrating lambda is ~1 for the exact likelihood, ~3 for the exact one times 3, and
+    undefined for one that tells no candidates apart; it enters the fidelity table."""
+    sim = toy_problem.CorridorWorld()
+    rep = likelihood_ranking({"flat": Flat(sim, (0.0, 0.0)), "sharp": Sharpened(sim, 3.0), "exact": sim}, toy_data,
+                             toy_problem.SPEC.state_kinds, (0.1, 0.5), candidates=16, observations=400, exact="exact",
+                             seed=0)
+    for k in ("nearby_0.1", "nearby_0.5"):
+        t = rep["temperature"][k]
+        assert 0.7 < t["exact"]["lam"] < 1.4, t
+        assert 2.2 < t["sharp"]["lam"] < 4.0, t
+        assert t["flat"]["lam"] is None and t["flat"]["cross_entropy"] == pytest.approx(math.log(16))
+        assert t["sharp"]["cross_entropy_at_1"] > t["sharp"]["cross_entropy"]
+
+
+def test_filter_temperature_is_one_for_the_exact_model_and_k_for_a_k_times_sharper_likelihood(toy_data):
+    """Candidates drawn from the exact f_T: the exact l is calibrated at lambda ~1, the exact l times
+    2 at ~2 (within the sampling error of 400 rows)."""
+    from voila.learning.assess import filter_temperature
+
+    sim = toy_problem.CorridorWorld()
+    rep = filter_temperature(sim, {"exact": sim, "sharp": Sharpened(sim, 2.0)}, toy_data, toy_problem.SPEC.make_task(),
+                             candidates=16, observations=400, seed=0)
+    assert rep["observations"] == 400 and rep["candidates"] == 16
+    assert 0.7 < rep["exact"]["lam"] < 1.4, rep
+    assert 1.4 < rep["sharp"]["lam"] < 2.8, rep
+    assert not rep["exact"]["at_grid_edge"]

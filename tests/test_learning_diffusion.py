@@ -217,3 +217,35 @@ def test_turning_on_a_component_a_profile_leaves_out_needs_its_whole_config():
     assert (on.observation_mean.width, on.observation_mean.warmup_steps) == (8, 200)
     with pytest.raises(ValueError, match="unknown training option 'nope'"):
         FAST.override({"nope": 1})
+
+
+def test_observation_mean_l1_fits_the_median_reading_where_l2_fits_the_mean(tmp_path):
+    """x = 3 sin(3c) + N(0, 0.01^2), and 5% of the readings drop out to 5 (a sensor's max range):
+    least squares centres mu ~0.1-0.3 above the signal (the mean of the mixture), least absolute
+    deviations on the signal (the median); an unknown loss is refused, naming the known ones."""
+    from voila.learning.config import FAST
+    from voila.learning.regression import MeanRegressor
+
+    g = torch.Generator().manual_seed(1)
+    n = 8000
+    c = torch.rand(n, 1, generator=g) * 2 - 1
+    a = torch.zeros(n, dtype=torch.int64)
+    signal = 3 * torch.sin(3 * c)
+    x = torch.where(torch.rand(n, 1, generator=g) < 0.05, torch.full_like(c, 5.0),
+                    signal + 0.01 * torch.randn(n, 1, generator=g))
+    cfg = ComponentConfig(width=64, num_layers=3, steps=1500, batch_size=256, lr=3e-3, warmup_steps=50)
+    cc = torch.linspace(-0.9, 0.9, 64)[:, None]
+    bias = {}
+    for kind in ("l1", "l2"):
+        torch.manual_seed(0)
+        mean = MeanRegressor(1, 1, 1, 64, 3)
+        mean.fit_normalizers(c, x)
+        fit(f"mean_{kind}", mean, lambda i, gen: mean.loss(c[i], a[i], x[i], kind), n, cfg, tmp_path)
+        with torch.no_grad():
+            bias[kind] = (mean(cc, torch.zeros(64, dtype=torch.int64)) - 3 * torch.sin(3 * cc))[:, 0]
+    assert float(bias["l1"].abs().median()) < 0.02, bias["l1"]
+    assert float(bias["l2"].median()) > 0.08, bias["l2"]  # 0.05 x (5 - signal): 0.1 to 0.4
+    with pytest.raises(ValueError, match="unknown observation mean loss 'l3'; known: l2, l1"):
+        mean.loss(c[:4], a[:4], x[:4], "l3")
+    with pytest.raises(ValueError, match="unknown observation_mean_loss 'huber'; known: l2, l1"):
+        FAST.override({"observation_mean_loss": "huber"})

@@ -28,6 +28,10 @@ likelihood. Where the simulator has one (:func:`has_exact_likelihood`: its ``log
 called once on one held-out row, does not raise ``NotImplementedError``), the same ranking
 with it is the reference, and the rank (Spearman) and linear (Pearson) correlations of l with
 it over each observation's candidates are reported; otherwise they are skipped with the reason.
+Temperature: per candidate set, the lambda whose particle weights exp(l / lambda) give the true
+state the highest mean log-probability among the candidates (the exact likelihood scores ~1, an
+l k times too sure ~k); and the same among the true s' and draws of f_T from (s, a), the
+particles the filter weighs (:func:`filter_temperature`), which is what to plan and filter with.
 
 Also: image models' autoencoder reconstruction error; the problem's own statistics of
 transitions (``ProblemSpec.transition_statistics``, e.g. the share of stumbles), learned against
@@ -241,6 +245,48 @@ def _ranking(scores: torch.Tensor) -> dict:
             "auc": float(((others < true).double() + 0.5 * (others == true).double()).mean())}
 
 
+TEMPERATURE_GRID = 2.0 ** torch.linspace(-4, 8, 97, dtype=torch.float64)  # lambda from 1/16 to 256, 2^(1/8) apart
+
+
+def _temperature(scores: torch.Tensor) -> dict:
+    """The lambda that calibrates ``scores [M, B]`` (true state in column 0) among their candidates:
+    the minimiser over :data:`TEMPERATURE_GRID` of the cross-entropy ``-mean log softmax(l / lambda)[0]``
+    (the filter's weights exp(l / lambda) over these candidates), with that cross-entropy and the
+    one at lambda = 1. An exact likelihood scores lambda ~1; ``lam`` is None where l does not
+    tell the candidates apart (every lambda alike)."""
+    l = scores.double()
+    nll = torch.stack([-torch.log_softmax(l / lam, dim=1)[:, 0].mean() for lam in TEMPERATURE_GRID])
+    at_1 = float(-torch.log_softmax(l, dim=1)[:, 0].mean())
+    if float(nll.max() - nll.min()) < 1e-9:
+        return {"lam": None, "cross_entropy": at_1, "cross_entropy_at_1": at_1, "at_grid_edge": False}
+    best = int(nll.argmin())
+    return {"lam": float(TEMPERATURE_GRID[best]), "cross_entropy": float(nll[best]), "cross_entropy_at_1": at_1,
+            "at_grid_edge": best in (0, len(TEMPERATURE_GRID) - 1)}  # the minimum may lie beyond the grid
+
+
+def filter_temperature(model: WorldModel, scorers: dict[str, WorldModel], held: Dataset, task, candidates: int,
+                       observations: int, seed: int) -> dict:
+    """The lambda that calibrates each scorer where the filter uses it: per held-out row (s, a, s', o)
+    whose s' does not end the episode, the candidates are the true s' and ``candidates - 1`` draws
+    of ``model``'s f_T from (s, a) (the particles an SIR step proposes); :func:`_temperature` of
+    each scorer's l over them. A proper score: were f_T and l exact, lambda = 1 would minimise it."""
+    g = torch.Generator().manual_seed(seed)
+    live = torch.nonzero(~task.is_terminal(held.next_states.double())).squeeze(1)
+    pick = live[torch.randperm(live.numel(), generator=g)[:observations]]
+    M, B = pick.numel(), candidates
+    s, a, s2, o = held.states[pick], held.actions[pick], held.next_states[pick], held.observations[pick]
+    with unchecked(), torch.no_grad():
+        drawn = model.sample_next_states(_repeat(s, B - 1).float(), _repeat(a, B - 1), generator=g)
+    states = torch.cat([s2[:, None].float(), drawn.reshape(M, B - 1, -1).float()], dim=1).reshape(M * B, -1)
+    out = {"candidates": B, "observations": M}
+    for name, wm in scorers.items():
+        dtype = torch.float64 if name == "exact" else torch.float32
+        with unchecked(), torch.no_grad():
+            l = wm.log_likelihood(states.to(dtype), _repeat(a, B), _repeat(o, B).reshape(M * B, *o.shape[1:]))
+        out[name] = _temperature(l.reshape(M, B))
+    return out
+
+
 def likelihood_ranking(scorers: dict[str, WorldModel], held: Dataset, kinds: tuple[str, ...],
                        radii: tuple[float, ...], candidates: int, observations: int, exact: str | None,
                        seed: int) -> dict:
@@ -275,6 +321,7 @@ def likelihood_ranking(scorers: dict[str, WorldModel], held: Dataset, kinds: tup
     out = {"candidates": B, "observations": M, "radii": list(radii)}
     for k in sets:
         out[k] = {name: _ranking(scores[name][k]) for name in scorers}
+    out["temperature"] = {k: {name: _temperature(scores[name][k]) for name in scorers} for k in sets}
     if exact is None:
         out["exact_comparisons"] = NO_EXACT
     else:
@@ -288,6 +335,8 @@ def likelihood_ranking(scorers: dict[str, WorldModel], held: Dataset, kinds: tup
         "shuffled / nearby_r": "scorer -> ranking of the true s' among B candidate states for one observation: "
                                "B - 1 next states of other held-out rows / B - 1 states at distance r (state units)",
         "top1": "share in [0, 1] of observations whose true state scores strictly highest",
+        "temperature": "per candidate set and scorer, the lambda whose weights exp(l / lambda) give the true state "
+                       "the highest mean log-probability among the candidates (the exact likelihood: ~1)",
         "auc": "chance in [0, 1] that the true state outscores one candidate (ties count 1/2; 0.5 = chance)",
         "exact": "the simulator's exact log-likelihood: what the ranking can reach with these candidates",
         "spearman / pearson": "mean over observations of the rank / linear correlation of l with the exact "
@@ -555,6 +604,20 @@ def fidelity_table(report: dict, obs_names: tuple[str, ...] = ()) -> str:
     if isinstance(cal, dict) and "sd" in cal:
         rows.append(("l", f"l(s') - l(twin) over {cal['pairs']} pairs: mean, sd (nats)",
                      f"{cal['mean']:+.3f}, {cal['sd']:.3f}", "", "0, 0"))
+    def lam(t: dict | None) -> str:
+        if not t or t["lam"] is None:
+            return "-"
+        edge = ("<= " if t["lam"] < 1 else ">= ") if t["at_grid_edge"] else ""
+        return f"{edge}{t['lam']:.3g}"
+
+    lik, ft = report.get("likelihood", {}), report.get("filter_temperature")
+    if isinstance(ft, dict):
+        rows.append(("l", f"lambda that calibrates l among the true s' and {ft['candidates'] - 1} f_T draws "
+                          f"(the filter's particles; {ft['observations']} rows)",
+                     lam(ft.get("learned_float32")), "", lam(ft.get("exact"))))
+    for k, by in lik.get("temperature", {}).items():
+        rows.append(("l", f"lambda that calibrates l among {lik['candidates']} candidates, {k.replace('_', ' ')}",
+                     lam(by.get("learned_float32")), "", lam(by.get("exact"))))
     lines = [f"| component | measure | learned (distilled) | diffusion teacher, {teacher.split('_')[1]} steps | simulator |",
              "|---|---|---|---|---|"]
     return "\n".join(lines + [f"| {' | '.join(r)} |" for r in rows])
@@ -590,6 +653,7 @@ def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions
         "transition_support": transition_support(model, simulator, held, kinds, radii, conditions, samples, seed + 11,
                                                  spec.action_names),
         "likelihood": likelihood_ranking(scorers, held, kinds, radii, candidates, observations, exact, seed + 1),
+        "filter_temperature": filter_temperature(model, scorers, held, problem.task, candidates, observations, seed + 23),
         "observation_moments": observation_moments(model, simulator, held, moment_conditions, moment_samples,
                                                    moment_ode_steps, seed + 13),
         "held_move_leak": (held_move_leak(model, simulator, spec.held_moves(simulator), min(radii), 8, seed + 17,

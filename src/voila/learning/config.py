@@ -62,6 +62,7 @@ class TrainConfig:
     likelihood: ComponentConfig  # l(s', a, o)
     autoencoder: ComponentConfig  # E, D (image observations only); width/num_layers of its MLPs
     observation_mean: ComponentConfig | None = None  # mu(s', a) that f_Z and v_Z are centred on (regression.py); None: they model x itself
+    observation_mean_loss: str = "l2"  # mu's fit: "l2" least squares (the conditional mean), "l1" least absolute deviations (the median, for sensors with dropouts or jumps)
     latent_dim: int = 64  # dim of the image latent z (paper: 64)
     time_dim: int = 32  # sinusoidal features of tau fed to the denoisers
     fourier_features: int = 0  # random Fourier features of the condition s of the transition samplers (0 = off)
@@ -83,6 +84,12 @@ class TrainConfig:
     seed: int = 0  # seeds batches, noise and initialisation
     checkpoint_every_s: float = 30.0  # save a resumable checkpoint at least this often
     log_every: int = 50  # steps between rows of the loss logs
+
+    def __post_init__(self):
+        from voila.learning.regression import MEAN_LOSSES
+
+        if self.observation_mean_loss not in MEAN_LOSSES:
+            raise ValueError(f"unknown observation_mean_loss {self.observation_mean_loss!r}; known: {', '.join(MEAN_LOSSES)}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

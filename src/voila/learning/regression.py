@@ -7,8 +7,13 @@ once resolves neither: measured on FloorPositioning's 50K random-policy rows (fa
 mean was 0.8-1.0 cm off and its noise sd 0.005-0.008 instead of 0.01. With mu in front, the
 samplers model the residual ``x - mu(s', a)``, normalised by the residual's own spread, where
 the noise is of unit scale: ``o = mu(s', a) + f_Z(s', a, omega_Z)`` (``x`` is o, or the
-latent z of an image). mu is fitted by least squares (``loss``), before the observation
-diffusion model, and frozen.
+latent z of an image). mu is fitted before the observation diffusion model, and frozen, by
+least squares (the conditional mean, the default) or by least absolute deviations (the
+conditional median; ``MEAN_LOSSES``). The median fits a sensor with dropouts and jumps more
+closely: TargetFinding's lidar reads max range in 2% of its bins and jumps where a ray slips
+past a box's edge, least squares centres mu between the two readings (README, TargetFinding:
+f_Z's median error of the mean reading 0.017-0.032 with least squares, 0.009-0.021 with the
+median, though the sharper model planned worse there).
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ from __future__ import annotations
 import torch
 
 from voila.learning.nets import ConditionalModel, ConditionedMLP
+
+MEAN_LOSSES = ("l2", "l1")  # least squares (conditional mean), least absolute deviations (conditional median)
 
 
 class MeanRegressor(ConditionalModel):
@@ -36,9 +43,15 @@ class MeanRegressor(ConditionalModel):
     def forward(self, c: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         return self.x_norm.inverse(self.forward_normalized(c, a))
 
-    def loss(self, c: torch.Tensor, a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """Mean squared error in normalised units, ``mean ||mu_n(c, a) - x_n||^2`` per dimension."""
-        return ((self.forward_normalized(c, a) - self.x_norm(x.to(torch.float32))) ** 2).mean()
+    def loss(self, c: torch.Tensor, a: torch.Tensor, x: torch.Tensor, kind: str = "l2") -> torch.Tensor:
+        """The fit's loss in normalised units, per dimension: ``"l2"`` the mean squared error
+        ``mean ||mu_n(c, a) - x_n||^2``, ``"l1"`` the mean absolute error ``mean |mu_n - x_n|``."""
+        error = self.forward_normalized(c, a) - self.x_norm(x.to(torch.float32))
+        if kind == "l2":
+            return (error ** 2).mean()
+        if kind == "l1":
+            return error.abs().mean()
+        raise ValueError(f"unknown observation mean loss {kind!r}; known: {', '.join(MEAN_LOSSES)}")
 
     @torch.no_grad()
     def in_chunks(self, c: torch.Tensor, a: torch.Tensor, chunk: int = 8192) -> torch.Tensor:

@@ -204,8 +204,8 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
         mean = comps["observation_mean"]
         if not component_done(directory, "observation_mean"):
             mean.fit_normalizers(os2, x_obs)
-        run("observation_mean", mean, lambda i, g: mean.loss(os2[i], a[i], x_obs[i]), N, cfg.observation_mean,
-            heldout=with_heldout(lambda g: mean.loss(ohs2, ha, hx_obs)))
+        run("observation_mean", mean, lambda i, g: mean.loss(os2[i], a[i], x_obs[i], cfg.observation_mean_loss), N,
+            cfg.observation_mean, heldout=with_heldout(lambda g: mean.loss(ohs2, ha, hx_obs, cfg.observation_mean_loss)))
         mean.requires_grad_(False).eval()
         x_target = x_obs - mean.in_chunks(os2, a)
         hx_target = hx_obs - mean.in_chunks(ohs2, ha) if H else hx_obs

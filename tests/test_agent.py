@@ -181,3 +181,18 @@ def test_lambda_is_one_for_the_true_model_and_the_problems_own_for_a_learned_one
     with pytest.raises(ValueError, match="learned_lam must be > 0"):
         ProblemSpec(**{**{f.name: getattr(fp.spec, f.name) for f in dataclasses.fields(ProblemSpec)},
                        "learned_lam": 0.0})
+
+
+def test_an_episode_runner_made_from_a_bare_config_plans_at_the_models_lambda(problem, monkeypatch):
+    """EpisodeRunner (what component_swap.py and the Ray workers build) resolves an unset lambda as
+    an evaluation does: 1 for the true model, the problem's learned_lam for a learned one."""
+    from voila.experiments import evaluate as ev
+
+    made = []
+    real = ev.make_planner
+    monkeypatch.setattr(ev, "make_planner", lambda *a, **kw: made.append(kw["lam"]) or real(*a, **kw))
+    config = EvaluationConfig(model="true", planning_time_s=0.01, num_particles=200,
+                              planner_options=(("num_parallel_sims", 64),))
+    runner = ev.EpisodeRunner(ev.EpisodeSource(problem, config, problem.true_model))
+    episode = runner(0)
+    assert made == [1.0] and episode["seed"] == 0 and episode["steps"] >= 1

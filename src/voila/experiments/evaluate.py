@@ -285,12 +285,13 @@ class EpisodeRunner:
                                          dict(config.planner_options))  # None for a belief planner
         self._options = planner_config_options(problem, config)
         self._filter = filter_config(problem, config)
+        self._lam = likelihood_temperature(problem, config)  # the filter's lambda, for the planner's branches too
 
     def __call__(self, seed: int) -> dict:
         problem, config, world_model = self.source.problem, self.source.config, self.source.world_model
         if self._run_agent is not None:
             return {"seed": seed, **self._run_agent(seed).totals()}
-        planner = make_planner(config.planner, problem.task, world_model, seed=seed, lam=config.lam,
+        planner = make_planner(config.planner, problem.task, world_model, seed=seed, lam=self._lam,
                                workers=config.workers, options=self._options)
         generator = torch.Generator(config.device).manual_seed(seed + 2)
         belief = problem.initial_belief(config.num_particles, generator=generator, device=config.device)

@@ -13,7 +13,8 @@ import voila
 from voila.cli import main
 from voila.learning import FAST, load_world_model, train_world_model
 from voila.learning.assess import (NO_EXACT, assess, fidelity_table, has_exact_likelihood, held_move_leak,
-                                   likelihood_ranking, nearby_states, transition_support, twin_calibration)
+                                   _temperature, likelihood_ranking, nearby_states, transition_support,
+                                   twin_calibration)
 from voila.learning.data import collect_problem
 from voila.pomdp import WorldModel
 from voila.problems import REGISTRY, register
@@ -335,6 +336,8 @@ def test_likelihood_temperature_recovers_how_much_too_sharp_a_likelihood_is(toy_
         assert 2.2 < t["sharp"]["lam"] < 4.0, t
         assert t["flat"]["lam"] is None and t["flat"]["cross_entropy"] == pytest.approx(math.log(16))
         assert t["sharp"]["cross_entropy_at_1"] > t["sharp"]["cross_entropy"]
+    with pytest.raises(ValueError, match="1 of the 4 log-likelihoods are NaN: the likelihood is broken"):
+        _temperature(torch.tensor([[0.0, float("nan")], [1.0, 0.0]]))
 
 
 def test_filter_temperature_is_one_for_the_exact_model_and_k_for_a_k_times_sharper_likelihood(toy_data):
@@ -344,7 +347,7 @@ def test_filter_temperature_is_one_for_the_exact_model_and_k_for_a_k_times_sharp
 
     sim = toy_problem.CorridorWorld()
     rep = filter_temperature(sim, {"exact": sim, "sharp": Sharpened(sim, 2.0)}, toy_data, toy_problem.SPEC.make_task(),
-                             candidates=16, observations=400, seed=0)
+                             candidates=16, observations=400, exact="exact", seed=0)
     assert rep["observations"] == 400 and rep["candidates"] == 16
     assert 0.7 < rep["exact"]["lam"] < 1.4, rep
     assert 1.4 < rep["sharp"]["lam"] < 2.8, rep

@@ -254,24 +254,31 @@ def _temperature(scores: torch.Tensor) -> dict:
     (the filter's weights exp(l / lambda) over these candidates), with that cross-entropy and the
     one at lambda = 1. An exact likelihood scores lambda ~1; ``lam`` is None where l does not
     tell the candidates apart (every lambda alike)."""
-    l = scores.double()
-    nll = torch.stack([-torch.log_softmax(l / lam, dim=1)[:, 0].mean() for lam in TEMPERATURE_GRID])
-    at_1 = float(-torch.log_softmax(l, dim=1)[:, 0].mean())
+    if bool(torch.isnan(scores).any()):
+        raise ValueError(f"{int(torch.isnan(scores).sum())} of the {scores.numel()} log-likelihoods are NaN: "
+                         "the likelihood is broken (retrain it, or check its inputs)")
+    grid = TEMPERATURE_GRID
+    nll = -torch.log_softmax(scores.double()[None] / grid[:, None, None], dim=2)[..., 0].mean(dim=1)  # [len(grid)]
+    at_1 = float(nll[int(torch.nonzero(grid == 1.0))])
     if float(nll.max() - nll.min()) < 1e-9:
         return {"lam": None, "cross_entropy": at_1, "cross_entropy_at_1": at_1, "at_grid_edge": False}
     best = int(nll.argmin())
-    return {"lam": float(TEMPERATURE_GRID[best]), "cross_entropy": float(nll[best]), "cross_entropy_at_1": at_1,
-            "at_grid_edge": best in (0, len(TEMPERATURE_GRID) - 1)}  # the minimum may lie beyond the grid
+    return {"lam": float(grid[best]), "cross_entropy": float(nll[best]), "cross_entropy_at_1": at_1,
+            "at_grid_edge": best in (0, len(grid) - 1)}  # the minimum may lie beyond the grid
 
 
 def filter_temperature(model: WorldModel, scorers: dict[str, WorldModel], held: Dataset, task, candidates: int,
-                       observations: int, seed: int) -> dict:
+                       observations: int, exact: str | None, seed: int) -> dict:
     """The lambda that calibrates each scorer where the filter uses it: per held-out row (s, a, s', o)
     whose s' does not end the episode, the candidates are the true s' and ``candidates - 1`` draws
     of ``model``'s f_T from (s, a) (the particles an SIR step proposes); :func:`_temperature` of
-    each scorer's l over them. A proper score: were f_T and l exact, lambda = 1 would minimise it."""
+    each scorer's l over them. A proper score: were f_T and l exact, lambda = 1 would minimise it.
+    ``exact`` names the scorer that is the exact likelihood (scored in float64; None: none)."""
     g = torch.Generator().manual_seed(seed)
     live = torch.nonzero(~task.is_terminal(held.next_states.double())).squeeze(1)
+    if live.numel() == 0:
+        raise ValueError(f"every one of the {len(held)} held-out rows ends its episode: no filter step to "
+                         "calibrate l on; hold out more data")
     pick = live[torch.randperm(live.numel(), generator=g)[:observations]]
     M, B = pick.numel(), candidates
     s, a, s2, o = held.states[pick], held.actions[pick], held.next_states[pick], held.observations[pick]
@@ -280,7 +287,7 @@ def filter_temperature(model: WorldModel, scorers: dict[str, WorldModel], held: 
     states = torch.cat([s2[:, None].float(), drawn.reshape(M, B - 1, -1).float()], dim=1).reshape(M * B, -1)
     out = {"candidates": B, "observations": M}
     for name, wm in scorers.items():
-        dtype = torch.float64 if name == "exact" else torch.float32
+        dtype = torch.float64 if name == exact else torch.float32
         with unchecked(), torch.no_grad():
             l = wm.log_likelihood(states.to(dtype), _repeat(a, B), _repeat(o, B).reshape(M * B, *o.shape[1:]))
         out[name] = _temperature(l.reshape(M, B))
@@ -604,6 +611,7 @@ def fidelity_table(report: dict, obs_names: tuple[str, ...] = ()) -> str:
     if isinstance(cal, dict) and "sd" in cal:
         rows.append(("l", f"l(s') - l(twin) over {cal['pairs']} pairs: mean, sd (nats)",
                      f"{cal['mean']:+.3f}, {cal['sd']:.3f}", "", "0, 0"))
+
     def lam(t: dict | None) -> str:
         if not t or t["lam"] is None:
             return "-"
@@ -653,7 +661,8 @@ def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions
         "transition_support": transition_support(model, simulator, held, kinds, radii, conditions, samples, seed + 11,
                                                  spec.action_names),
         "likelihood": likelihood_ranking(scorers, held, kinds, radii, candidates, observations, exact, seed + 1),
-        "filter_temperature": filter_temperature(model, scorers, held, problem.task, candidates, observations, seed + 23),
+        "filter_temperature": filter_temperature(model, scorers, held, problem.task, candidates, observations, exact,
+                                                 seed + 23),
         "observation_moments": observation_moments(model, simulator, held, moment_conditions, moment_samples,
                                                    moment_ode_steps, seed + 13),
         "held_move_leak": (held_move_leak(model, simulator, spec.held_moves(simulator), min(radii), 8, seed + 17,

@@ -46,6 +46,7 @@ class ComponentConfig:
     ema: float = 0.0  # decay of an exponential moving average of the weights, kept and saved in their place (0: the last step's weights)
 
 
+MEAN_LOSSES = ("l2", "l1")  # mu's fits: least squares (conditional mean), least absolute deviations (conditional median)
 COMPONENT_FIELDS = ("transition_diffusion", "transition_distilled", "observation_diffusion", "observation_distilled",
                     "likelihood", "autoencoder", "observation_mean")  # the TrainConfig fields that are ComponentConfigs
 
@@ -86,8 +87,6 @@ class TrainConfig:
     log_every: int = 50  # steps between rows of the loss logs
 
     def __post_init__(self):
-        from voila.learning.regression import MEAN_LOSSES
-
         if self.observation_mean_loss not in MEAN_LOSSES:
             raise ValueError(f"unknown observation_mean_loss {self.observation_mean_loss!r}; known: {', '.join(MEAN_LOSSES)}")
 

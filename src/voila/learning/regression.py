@@ -20,9 +20,8 @@ from __future__ import annotations
 
 import torch
 
+from voila.learning.config import MEAN_LOSSES
 from voila.learning.nets import ConditionalModel, ConditionedMLP
-
-MEAN_LOSSES = ("l2", "l1")  # least squares (conditional mean), least absolute deviations (conditional median)
 
 
 class MeanRegressor(ConditionalModel):

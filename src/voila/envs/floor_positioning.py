@@ -115,17 +115,37 @@ def next_states_of(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     return torch.stack([select(passes, nx, cx), select(passes, ny, cy)], dim=1)
 
 
+def _disjoint_bands() -> tuple[tuple[float, float, float], ...]:
+    """SHORT_WALLS as (y_lo, y_hi, x), checked to have pairwise disjoint y bands: a reading then
+    meets at most one short wall, the one whose band holds the robot's y."""
+    bands = sorted((lo, hi, wx) for wx, lo, hi in SHORT_WALLS)
+    if any(hi > next_lo for (_, hi, _), (next_lo, _, _) in zip(bands, bands[1:])):
+        raise ValueError("observation_means assumes short walls with disjoint y bands")
+    return tuple(bands)
+
+
+BANDS = _disjoint_bands()
+
+
 def observation_means(states: torch.Tensor) -> torch.Tensor:
-    """Noise-free readings [left, down, right, up] of ``states [B, 2] -> [B, 4]`` (strict tests)."""
+    """Noise-free readings [left, down, right, up] of ``states [B, 2] -> [B, 4]`` (strict tests).
+
+    The horizontal readings see the one short wall whose y band holds y, if any (the bands are
+    disjoint): its x is gathered per point as a sum over the bands (one term non-zero), so each
+    reading takes one test instead of one per wall.
+    """
     x, y = states.t().contiguous()  # contiguous columns: these many tests are faster on them
     readings = torch.empty(states.shape[0], 4, dtype=states.dtype, device=states.device)  # stack() is 10x slower
-    left, right = x, ARENA_WIDTH - x
-    for wx, lo, hi in SHORT_WALLS:
-        in_band = (y > lo) & (y < hi)
-        left = select(in_band & (x > wx), torch.minimum(left, x - wx), left)
-        right = select(in_band & (x < wx), torch.minimum(right, wx - x), right)
+    in_band = torch.zeros_like(x)  # 1 where y lies in some wall's band
+    wall_x = torch.zeros_like(x)  # that wall's x (0 elsewhere)
+    for lo, hi, wx in BANDS:
+        inside = ((y > lo) & (y < hi)).to(x.dtype)
+        in_band += inside
+        wall_x.add_(inside, alpha=wx)
+    seen = in_band > 0
+    readings[:, 0] = select(seen & (x > wall_x), x - wall_x, x)
+    readings[:, 2] = select(seen & (x < wall_x), wall_x - x, ARENA_WIDTH - x)
     under_middle_wall = (x > 0) & (x < ARENA_WIDTH)
-    readings[:, 0], readings[:, 2] = left, right
     readings[:, 1] = select(under_middle_wall & (y > MIDDLE_WALL_Y), torch.minimum(y, y - MIDDLE_WALL_Y), y)
     readings[:, 3] = select(
         under_middle_wall & (y < MIDDLE_WALL_Y), torch.minimum(ARENA_HEIGHT - y, MIDDLE_WALL_Y - y), ARENA_HEIGHT - y

@@ -54,6 +54,10 @@ from voila.ops import select
 SINK = 0  # row of the sink belief node (its action nodes are flat ids 0 .. A - 1)
 ROOT = 1  # row of the root belief node
 LEAF_ESTIMATES = ("min", "mean", "mean_minus_sd")  # how a node combines its arrivals' leaf values into H(b)
+CLEARED = (  # the tables an empty node holds zeros in
+    "visits", "leaf_total", "leaf_square", "weighted_value", "psi", "psi_set",
+    "action_visits", "action_return", "num_children", "child_start", "child_capacity",
+)
 ORDER_POOL = 1 << 16  # random action orders drawn once per tree (fewer for very many actions), one per new node
 
 
@@ -97,6 +101,7 @@ class BeliefTree:
             "child_capacity": (a, i64),
         }
         self.tables = {k: torch.empty((capacity, *s), dtype=t, device=device) for k, (s, t) in specs.items()}
+        self.num_nodes = capacity  # every row counts as used until the first reset clears them
         self.child_pool = torch.empty(4 * capacity, dtype=i64, device=device)
         pool = min(ORDER_POOL, max(1024, (1 << 22) // num_actions))  # at most ~4M entries
         keys = torch.rand(pool, num_actions, generator=generator, device=device)
@@ -115,10 +120,22 @@ class BeliefTree:
         return self.tables["visits"].shape[0]
 
     def reset(self, generator: torch.Generator | None = None) -> None:
-        """Empty the tree (keeping its buffers): only the sink and a fresh root remain."""
+        """Empty the tree (keeping its buffers): only the sink and a fresh root remain.
+
+        The rows the last tree used are cleared here, one pass per table (rows beyond them are
+        still clear), so that :meth:`new_nodes` hands out rows that are already empty."""
+        self._clear(slice(0, self.num_nodes))
         self.num_nodes = 0
         self.pool_used = 0
         self.new_nodes(2, parent=torch.zeros(2, dtype=torch.long, device=self.device), generator=generator)
+
+    def _clear(self, rows: slice) -> None:
+        """Empty belief nodes in ``rows``: counts, sums, preferences and child blocks 0, the
+        minimum leaf value +inf (``leaf_estimate="min"``)."""
+        for name in CLEARED:
+            self.tables[name][rows].zero_()
+        if self.leaf_mode == "min":
+            self.tables["leaf_total"][rows].fill_(torch.inf)
 
     def reserve(self, rows: int) -> None:
         """Make room for ``rows`` more belief nodes (doubling the tables as needed)."""
@@ -131,6 +148,7 @@ class BeliefTree:
             new = torch.empty((capacity, *old.shape[1:]), dtype=old.dtype, device=old.device)
             new[: self.num_nodes].copy_(old[: self.num_nodes])
             self.tables[name] = new
+        self._clear(slice(self.num_nodes, capacity))
 
     def new_nodes(
         self,
@@ -142,17 +160,13 @@ class BeliefTree:
     ) -> slice:
         """Append ``n`` empty belief nodes under action nodes ``parent [n]`` (flat ids); returns
         their rows. ``obs [n, *latent_shape]`` and ``state [n, S]``: the branch observations and the
-        states that produced them (unset for the sink and the root). A new node's preferences are
-        all 0: the uniform reference policy until its first backup writes the prior.
+        states that produced them (unset for the sink and the root). The rows are already empty
+        (:meth:`reset`, :meth:`reserve`): a new node's preferences are all 0, the uniform reference
+        policy until its first backup writes the prior.
         """
         self.reserve(n)
         rows = slice(self.num_nodes, self.num_nodes + n)
         t = self.tables
-        for name in ("visits", "leaf_square", "weighted_value", "psi", "psi_set", "action_visits", "action_return"):
-            t[name][rows] = 0.0
-        t["leaf_total"][rows] = torch.inf if self.leaf_mode == "min" else 0.0
-        for name in ("num_children", "child_start", "child_capacity"):
-            t[name][rows] = 0
         t["parent"][rows] = parent
         pick = torch.randint(self.action_orders.shape[0], (n,), generator=generator, device=self.device)
         t["action_rank"][rows] = self.action_orders.index_select(0, pick)

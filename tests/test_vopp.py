@@ -417,10 +417,12 @@ def test_bench_planner_writes_rates_and_a_profile(tmp_path, capsys):
             "--no-reference", "--profile", "--json", str(out)]
     assert main(args) in (0, None)
     result = json.loads(out.read_text())
-    default, tuned = result["configurations"]
+    default, fixed, tuned = result["configurations"]
     assert default["name"] == "default" and default["num_parallel_sims"] == voila.VOPPConfig.num_parallel_sims
+    assert fixed["mean_batch"] <= voila.VOPPConfig.num_parallel_sims  # no growth (the deadline may cut the last)
     assert tuned["num_parallel_sims"] == 256 and 1 <= tuned["max_depth_reached"] <= voila.VOPPConfig.max_depth
-    for row in (default, tuned):
+    assert tuned["mean_batch"] <= 256
+    for row in (default, fixed, tuned):
         assert row["sim_steps_per_s"] > row["sims_per_s"] > 0  # several steps per simulation
         assert 0 < row["model_time_share"] < 1
     shares = [row["self_cpu_share"] for row in result["profile"]]
@@ -465,31 +467,65 @@ def test_cli_planner_options_reach_the_planner_and_its_log(tmp_path, capsys):
     assert "partial_value must be 'leaf' or 'soft'" in capsys.readouterr().err
 
 
-def test_the_batch_shrinks_to_what_the_time_left_affords():
-    """At a measured cost per simulation and level, a batch is the largest power of two (at most
-    num_parallel_sims, at least 64) of which MIN_LEVELS levels fit in the time left; with
-    target_iterations also what lets the remaining iterations fit; a fixed simulation budget
-    never adapts (its plans depend on the seed alone)."""
+def test_the_batch_follows_the_time_left_and_the_models_cost():
+    """At a measured cost per simulation and level, a batch is num_parallel_sims, or with
+    target_iterations the largest power of two that lets the remaining iterations fit, between
+    num_parallel_sims and max_parallel_sims; either way no larger than lets MIN_LEVELS levels
+    fit in the time left (at least 64); a fixed simulation budget never adapts (its plans depend
+    on the seed alone)."""
     import time
 
     from voila.planning.vopp import MIN_LEVELS
 
-    planner = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048))
+    planner = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, target_iterations=None))
     planner._level_s_per_sim = 1e-5  # 10 us per simulation and level
     far = time.perf_counter() + 1000.0
     assert planner._batch(far, 0, 0) == 2048
     near = time.perf_counter() + 0.02  # 20 ms: 3 levels of 512 (15 ms) fit, of 1024 (31 ms) not
     assert planner._batch(near, 3, 0) == 512 and MIN_LEVELS == 3
     assert planner._batch(time.perf_counter() - 1.0, 3, 0) == 64  # past the deadline: the smallest batch
-    targeted = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, target_iterations=10,
-                                                                     max_depth=4, depth_beta=4.0))
+    targeted = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(
+        num_parallel_sims=256, max_parallel_sims=4096, target_iterations=10, max_depth=4, depth_beta=4.0))
     targeted._level_s_per_sim = 1e-5
-    # 1 s left, 10 iterations of depth 4 at 10 us: 2,500 affordable -> capped at 2048; 0.1 s: 250 -> 128
+    # 10 iterations of depth 4 at 10 us: 1 s left affords 2,500 -> 2048; 10 s 25,000 -> capped at 4096;
+    # 0.1 s 250 -> raised to num_parallel_sims; 5 ms: 3 levels of 256 (7.7 ms) do not fit -> 128
     assert targeted._batch(time.perf_counter() + 1.0, 0, 0) == 2048
-    assert targeted._batch(time.perf_counter() + 0.1, 0, 0) == 128
+    assert targeted._batch(time.perf_counter() + 10.0, 0, 0) == 4096
+    assert targeted._batch(time.perf_counter() + 0.1, 0, 0) == 256
+    assert targeted._batch(time.perf_counter() + 0.005, 0, 0) == 128
+    # after the target iterations, the next one is sized for the whole time left
+    assert targeted._batch(time.perf_counter() + 0.1, 10, 0) == 2048
+    cheap, costly = (voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig()) for _ in range(2))
+    cheap._level_s_per_sim, costly._level_s_per_sim = 1e-6, 1e-4  # 1 us and 100 us a simulation and level
+    assert cheap._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.max_parallel_sims
+    assert costly._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.num_parallel_sims
     fixed = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, simulations=4096))
     fixed._level_s_per_sim = 1e-5
     assert fixed._batch(near, 1, 2048) == 2048 and fixed._batch(near, 1, 3000) == 1096  # the rest of the budget
+
+
+class SlowTigerWorld(TigerWorld):
+    """Tiger at a costly model's price: 150 us a state in every transition call."""
+
+    def sample_next_states(self, states, actions, generator=None):
+        import time
+
+        time.sleep(150e-6 * states.shape[0])
+        return super().sample_next_states(states, actions, generator)
+
+
+def test_a_cheap_model_plans_in_larger_batches_than_a_costly_one():
+    """Under a time budget the batches follow the measured cost: Tiger's model (microseconds a
+    state) grows them towards max_parallel_sims, the same model at 150 us a state keeps
+    num_parallel_sims (20 iterations of 4 levels of 128 would not fit in 0.5 s, nor do 20 of 64)."""
+    config = voila.VOPPConfig(num_parallel_sims=64, max_parallel_sims=1024, target_iterations=20, max_depth=4,
+                              depth_beta=4.0, seed=0)
+    cheap = voila.VOPP(TigerTask(), TigerWorld(), config)
+    _, info = cheap.plan(tiger_belief(0.5), 0.5)
+    assert info["simulations"] / info["iterations"] > 128
+    costly = voila.VOPP(TigerTask(), SlowTigerWorld(), config)
+    _, info = costly.plan(tiger_belief(0.5), 0.5)
+    assert info["simulations"] <= 64 * info["iterations"] and info["iterations"] >= 2
 
 
 def test_a_fixed_simulation_budget_runs_exactly_that_many_whatever_the_time():

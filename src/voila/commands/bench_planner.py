@@ -1,8 +1,9 @@
 """``voila bench planner``: VOPP's search throughput beside pomdp_py's POMCP, in one process.
 
 VOPP plans from the problem's initial belief at its default configuration (the one ``voila
-evaluate`` and ``voila demo`` plan with) first, then at each tuned ``--tuned`` batch size, and
-pomdp_py's POMCP with the true model after them, all for the same budget, after a warm-up,
+evaluate`` and ``voila demo`` plan with) first, then at the default without batch growth
+(``num_parallel_sims`` every iteration), then at each tuned ``--tuned`` batch size (that many
+every iteration), and pomdp_py's POMCP with the true model after them, all for the same budget, after a warm-up,
 ``--runs`` times each; the JSON reports medians per configuration and each one's ratio to the one
 POMCP reference. With ``--model DIR`` VOPP plans with a learned model (no POMCP reference) and
 ``model_time_share`` gives the share of the plan inside the model's calls (its networks).
@@ -130,6 +131,7 @@ def run_vopp(problem, config: VOPPConfig, budget_s: float, runs: int, seed: int,
                 "max_depth_reached": info["max_depth"],
                 "tree_nodes": info["tree_nodes"],
                 "iterations": info["iterations"],
+                "mean_batch": info["simulations"] / info["iterations"],
                 **({"model_time_share": timed.seconds / info["time_s"]} if timed is not None else {}),
             }
         )
@@ -198,7 +200,8 @@ def register(bench_subparsers) -> None:
     parser.add_argument("--runs", type=int, default=5, help="measured plans per configuration (median reported)")
     parser.add_argument(
         "--tuned", default="16384", metavar="N[,N...]",
-        help="num_parallel_sims of the tuned configurations reported after the default ('' for none)",
+        help="batch sizes of the tuned configurations (that many simulations every iteration), reported after the "
+        "default and the default's batch without growth ('' for none)",
     )
     parser.add_argument("--pomcp-depth", type=int, default=VOPPConfig.max_depth, help="POMCP's max_depth")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
@@ -235,9 +238,11 @@ def run(args) -> None:
 
         world_model = resolve_world_model(problem, args.model, args.device)
     default = VOPPConfig(device=args.device, seed=args.seed, num_workers=args.workers)
-    configurations = [("default", default)] + [
-        (f"tuned: num_parallel_sims {n}", replace(default, num_parallel_sims=n)) for n in tuned
-    ]
+    fixed = replace(default, target_iterations=None)  # every iteration num_parallel_sims
+    configurations = [
+        ("default", default),
+        (f"default batch every iteration (no growth): num_parallel_sims {default.num_parallel_sims}", fixed),
+    ] + [(f"tuned: num_parallel_sims {n} every iteration", replace(fixed, num_parallel_sims=n)) for n in tuned]
     results = []
     for name, config in configurations:
         vopp = run_vopp(problem, config, args.budget, args.runs, args.seed, world_model)

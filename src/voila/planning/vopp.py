@@ -42,7 +42,7 @@ built on Partially Observable Reference Policy Programming (PORPP). Symbols:
   simulations rather than the best of several single-simulation estimates (a maximum over noisy
   estimates is biased upwards, and the bias grows with the number of actions it is taken over).
 
-Each iteration draws ``num_parallel_sims`` root states from the particle belief and descends
+Each iteration draws a batch of root states from the particle belief and descends
 level by level for all of them at once; simulations are grouped by their action node with one
 sort per level and the PW decisions of all groups are taken together (a group of m arrivals at
 a node with N(a) visits after them and C0 children creates min(m, max(0, ceil(k_o N(a)^alpha_o)
@@ -50,8 +50,17 @@ a node with N(a) visits after them and C0 children creates min(m, max(0, ceil(k_
 old and new). After the descent the visited nodes are backed up bottom-up, level by level. The
 depth of an iteration t = 1, 2, ... is min(int(depth_beta * t^depth_alpha + 1), max_depth).
 Only visited nodes are backed up (their Q can have changed); a node off this iteration's paths
-keeps its preferences until a simulation passes it again. Planning stops at the time budget
-(a descent stops early when the remaining time only covers the backup), unless a fixed budget
+keeps its preferences until a simulation passes it again.
+
+Batch sizes: under a time budget each batch is sized from the time left and the measured cost of
+a level per simulation (``target_iterations``): the largest power of two that lets the remaining
+target iterations fit, at least ``num_parallel_sims`` and at most ``max_parallel_sims``. On the
+CPU a level's operations have a fixed cost of a few microseconds each whatever their size, so a
+cheap model (a simulator's true model) plans more simulations a second in larger batches (on
+FloorPositioning 1.4x as many in batches of 4,096 as of 2,048, 2x in batches of 16,384), while a
+costly one (a learned model's networks) keeps ``num_parallel_sims``; a batch is never larger than lets ``MIN_LEVELS`` levels fit before the
+deadline. Planning stops at the time budget (a descent stops early when the remaining time only
+covers the backup), unless a fixed budget
 ``simulations`` is set: then every plan runs exactly that many simulations (iterations of
 ``num_parallel_sims``, the last one what is left) whatever the time, and its result depends on
 the seed alone (the same on any machine, under any load, in any process).
@@ -108,19 +117,22 @@ LEVEL_MARGIN = 1.5  # a level is started only if 1.5x its estimated cost fits be
 class VOPPConfig:
     """Options of :class:`VOPP` (symbols as in the module docstring).
 
-    What the defaults favour: many short iterations (every backup sharpens the PORPP policy
-    softmax(eta Psi) that guides the next descent); the full depth from the first iteration (the
+    What the defaults favour: many iterations a plan (every backup sharpens the PORPP policy
+    softmax(eta Psi) that guides the next descent), in batches of 2,048, grown to 4,096 where the
+    model is cheap enough for 8 iterations of those (FloorPositioning's true model: more
+    simulations a second, no worse plans; larger batches were faster still but planned slightly
+    worse: README, "Planner throughput"); the full depth from the first iteration (the
     leaf heuristic values the frontier, so deep paths are informative early); few observation
     branches per action node (k_o N^0.25), so that belief nodes keep enough simulations to hold
     a mixture of hypotheses a few levels deep; action widening and the minimum leaf estimate
-    (see the module docstring). Larger batches pay off where one operation's fixed cost is small
-    beside its work (GPUs; ``voila bench planner`` measures both).
+    (see the module docstring). ``voila bench planner`` measures the default beside fixed batches.
     """
 
     eta: float = 2.0  # eta: temperature of the reference policy softmax(eta Psi) and of V
     gamma: float | None = None  # discount; None takes the task's
-    num_parallel_sims: int = 2048  # simulations descended together in each iteration (the most, with target_iterations)
-    target_iterations: int | None = None  # choose each iteration's batch from the budget left and the measured cost so that about this many iterations fit (None: always num_parallel_sims)
+    num_parallel_sims: int = 2048  # simulations descended together in an iteration (a fixed budget's batch; under a time budget the least, unless the deadline cuts it)
+    max_parallel_sims: int = 4096  # time budget: the most a batch grows to while target_iterations iterations still fit (<= num_parallel_sims: no growth)
+    target_iterations: int | None = 8  # time budget: batches sized from the time left and the measured cost so that about this many iterations fit (None: always num_parallel_sims)
     max_depth: int = 15  # deepest level an iteration may reach
     depth_beta: float = 15.0  # depth schedule: depth_t = min(int(beta * t^alpha + 1), max_depth)
     depth_alpha: float = 1.0  # exponent of the depth schedule
@@ -144,6 +156,7 @@ class VOPPConfig:
             (self.eta > 0, f"eta must be > 0, got {self.eta}"),
             (self.gamma is None or 0 <= self.gamma <= 1, f"gamma must be in [0, 1], got {self.gamma}"),
             (self.num_parallel_sims >= 1, f"num_parallel_sims must be >= 1, got {self.num_parallel_sims}"),
+            (self.max_parallel_sims >= 1, f"max_parallel_sims must be >= 1, got {self.max_parallel_sims}"),
             (self.max_depth >= 1, f"max_depth must be >= 1, got {self.max_depth}"),
             (self.depth_beta > 0 and self.depth_alpha >= 0, "depth_beta must be > 0 and depth_alpha >= 0"),
             (self.k_o > 0 and self.alpha_o > 0, f"k_o and alpha_o must be > 0, got {self.k_o}, {self.alpha_o}"),
@@ -306,22 +319,27 @@ class VOPP(Planner):
     def _batch(self, deadline: float, iterations: int, done: int) -> int:
         """Simulations of the next iteration (``done`` so far). With a fixed ``simulations``:
         ``num_parallel_sims``, or the rest of the budget if smaller, so that a plan runs exactly
-        that many and depends on the seed alone. Otherwise a power of two between 64 and
-        ``num_parallel_sims``: at the measured cost per simulation and level, the largest batch
-        of which ``MIN_LEVELS`` levels fit in the time left; with ``target_iterations``, also no
-        larger than lets the remaining target iterations fit at the full depth."""
+        that many and depends on the seed alone. Otherwise a power of two, at the measured cost
+        per simulation and level: with ``target_iterations``, the largest batch that lets the
+        remaining target iterations fit at the next iteration's depth, at most ``max_parallel_sims``
+        and at least ``num_parallel_sims`` (a cheap model gets larger batches, whose
+        operations cost less per simulation; an expensive one keeps ``num_parallel_sims``);
+        without, ``num_parallel_sims``. Either way no larger than lets ``MIN_LEVELS`` levels fit
+        in the time left, and at least 64 (or ``num_parallel_sims`` if smaller)."""
         cfg = self.config
         if cfg.simulations is not None:
             return min(cfg.num_parallel_sims, cfg.simulations - done)
         if self._level_s_per_sim is None:
             return cfg.num_parallel_sims
         left_s = max(deadline - time.perf_counter(), 0.0)
-        affordable = left_s / (MIN_LEVELS * self._level_s_per_sim + 1e-12)
+        cost = self._level_s_per_sim + 1e-12
+        batch = cfg.num_parallel_sims
         if cfg.target_iterations is not None:
             left = max(cfg.target_iterations - iterations, 1)
-            affordable = min(affordable, left_s / (left * cfg.depth_at(iterations + 1) * self._level_s_per_sim + 1e-12))
-        batch = 1 << (max(int(affordable), 1).bit_length() - 1)
-        return max(min(batch, cfg.num_parallel_sims), min(64, cfg.num_parallel_sims))
+            fits = _power_of_two_at_most(left_s / (left * cfg.depth_at(iterations + 1) * cost))
+            batch = max(min(fits, cfg.max_parallel_sims), cfg.num_parallel_sims)
+        batch = min(batch, _power_of_two_at_most(left_s / (MIN_LEVELS * cost)))
+        return max(batch, min(64, cfg.num_parallel_sims))
 
     # --- setup ----------------------------------------------------------------------------
     def _check_inputs(self, belief: ParticleBelief, time_budget_s: float) -> None:
@@ -356,7 +374,7 @@ class VOPP(Planner):
             probe = torch.zeros(1, wm.state_dim, dtype=self.config.dtype, device=device)
             with unchecked():
                 obs_dtype = wm.sample_latents(probe, torch.zeros(1, dtype=torch.long, device=device)).dtype
-            capacity = 4 * self.config.num_parallel_sims
+            capacity = 4 * max(self.config.num_parallel_sims, self.config.max_parallel_sims)
             self._generator = torch.Generator(device).manual_seed(self.config.seed)
             self.tree = BeliefTree(
                 self.num_actions, wm.state_dim, wm.latent_shape, obs_dtype, self.config.dtype, device, capacity,
@@ -438,14 +456,13 @@ class VOPP(Planner):
 
         # Act from the reference policy softmax(eta Psi(b, .)) over the actions PW opens, then step.
         # Opened actions never backed up at the node are tried first (uniformly among them).
-        logits = tree["psi"].index_select(0, nodes) * cfg.eta
-        untried = tree["psi_set"].index_select(0, nodes) == 0
+        # (The closed actions are masked last: an untried action PW has not opened stays closed.)
+        logits = (tree["psi"].index_select(0, nodes) * cfg.eta).masked_fill_(
+            tree["psi_set"].index_select(0, nodes) == 0, _UNTRIED_LOGIT
+        )
         if cfg.k_a < self.num_actions:
             opened = torch.ceil(cfg.k_a * tree["visits"].index_select(0, nodes) ** cfg.alpha_a).clamp_(1, self.num_actions)
-            closed = tree["action_rank"].index_select(0, nodes) >= opened.to(torch.int16)[:, None]
-            logits = logits.masked_fill_(closed, -torch.inf)
-            untried &= ~closed
-        logits = logits.masked_fill_(untried, _UNTRIED_LOGIT)
+            logits.masked_fill_(tree["action_rank"].index_select(0, nodes) >= opened.to(torch.int16)[:, None], -torch.inf)
         actions = self._sample_actions(logits)
         next_states = wm.sample_next_states(states, actions, generator=generator)
         rewards = task.reward(states, actions, next_states)
@@ -636,6 +653,11 @@ class VOPP(Planner):
 
 
 _UNTRIED_LOGIT = 1e4  # eta Psi of an opened action not yet tried at a node: far above any preference
+
+
+def _power_of_two_at_most(x: float) -> int:
+    """The largest power of two <= x (1 for x < 2)."""
+    return 1 << (max(int(x), 1).bit_length() - 1)
 
 
 def _exp_shifted(x: torch.Tensor, top: torch.Tensor) -> torch.Tensor:

@@ -58,9 +58,9 @@ target iterations fit, at least ``num_parallel_sims`` and at most ``max_parallel
 CPU a level's operations have a fixed cost of a few microseconds each whatever their size, so a
 cheap model (a simulator's true model) plans more simulations a second in larger batches (on
 FloorPositioning 1.4x as many in batches of 4,096 as of 2,048, 2x in batches of 16,384), while a
-costly one (a learned model's networks) keeps ``num_parallel_sims``; a batch is never larger than lets ``MIN_LEVELS`` levels fit before the
-deadline. Planning stops at the time budget (a descent stops early when the remaining time only
-covers the backup), unless a fixed budget
+costly one (a learned model's networks) keeps ``num_parallel_sims``; a batch is never larger
+than lets ``MIN_LEVELS`` levels fit before the deadline. Planning stops at the time budget (a
+descent stops early when the remaining time only covers the backup), unless a fixed budget
 ``simulations`` is set: then every plan runs exactly that many simulations (iterations of
 ``num_parallel_sims``, the last one what is left) whatever the time, and its result depends on
 the seed alone (the same on any machine, under any load, in any process).

@@ -364,6 +364,27 @@ def test_floor_positioning_plan_reports_search_numbers():
     assert again["simulations"] == 512 * 4
 
 
+@pytest.mark.parametrize("leaf_estimate", ["min", "mean"])
+def test_a_reset_tree_hands_out_empty_rows(leaf_estimate):
+    """Rows are cleared when the tree is reset (not when they are handed out): after a plan that
+    grew the tables, every row but the sink's and the root's is empty again, the root too."""
+    from voila.planning.tree import CLEARED
+
+    problem = voila.make("floor-positioning")
+    config = voila.VOPPConfig(num_parallel_sims=256, max_parallel_sims=256, max_depth=6, simulations=256 * 6,
+                              leaf_estimate=leaf_estimate)
+    planner = voila.VOPP(problem.task, problem.true_model, config)
+    start_capacity = planner.tree.capacity
+    planner.plan(problem.initial_belief(200, generator=torch.Generator().manual_seed(0)), 30.0)
+    tree = planner.tree
+    assert tree.capacity > start_capacity and tree.num_nodes > start_capacity  # the tables grew
+    tree.reset()
+    for name in CLEARED:
+        assert not tree[name][1:].any(), name
+    empty_leaf = torch.inf if leaf_estimate == "min" else 0.0
+    assert (tree["leaf_total"][1:] == empty_leaf).all()
+
+
 def floor_positioning_tree(config: voila.VOPPConfig, seed: int):
     """The tree of one FloorPositioning plan from 500 particles of the initial belief."""
     problem = voila.make("floor-positioning")

@@ -54,8 +54,8 @@ from voila.ops import select
 SINK = 0  # row of the sink belief node (its action nodes are flat ids 0 .. A - 1)
 ROOT = 1  # row of the root belief node
 LEAF_ESTIMATES = ("min", "mean", "mean_minus_sd")  # how a node combines its arrivals' leaf values into H(b)
-CLEARED = (  # the tables an empty node holds zeros in
-    "visits", "leaf_total", "leaf_square", "weighted_value", "psi", "psi_set",
+CLEARED = (  # the tables an empty node holds zeros in (and leaf_total: +inf or 0 by the leaf estimate)
+    "visits", "leaf_square", "weighted_value", "psi", "psi_set",
     "action_visits", "action_return", "num_children", "child_start", "child_capacity",
 )
 ORDER_POOL = 1 << 16  # random action orders drawn once per tree (fewer for very many actions), one per new node
@@ -131,11 +131,10 @@ class BeliefTree:
 
     def _clear(self, rows: slice) -> None:
         """Empty belief nodes in ``rows``: counts, sums, preferences and child blocks 0, the
-        minimum leaf value +inf (``leaf_estimate="min"``)."""
+        leaf total +inf (``leaf_estimate="min"``) or 0."""
         for name in CLEARED:
             self.tables[name][rows].zero_()
-        if self.leaf_mode == "min":
-            self.tables["leaf_total"][rows].fill_(torch.inf)
+        self.tables["leaf_total"][rows].fill_(torch.inf if self.leaf_mode == "min" else 0.0)
 
     def reserve(self, rows: int) -> None:
         """Make room for ``rows`` more belief nodes (doubling the tables as needed)."""

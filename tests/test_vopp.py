@@ -371,8 +371,8 @@ def test_a_reset_tree_hands_out_empty_rows(leaf_estimate):
     from voila.planning.tree import CLEARED
 
     problem = voila.make("floor-positioning")
-    config = voila.VOPPConfig(num_parallel_sims=256, max_parallel_sims=256, max_depth=6, simulations=256 * 6,
-                              leaf_estimate=leaf_estimate)
+    config = voila.VOPPConfig(num_parallel_sims=256, min_parallel_sims=256, max_parallel_sims=256, max_depth=6,
+                              simulations=256 * 6, leaf_estimate=leaf_estimate)
     planner = voila.VOPP(problem.task, problem.true_model, config)
     start_capacity = planner.tree.capacity
     planner.plan(problem.initial_belief(200, generator=torch.Generator().manual_seed(0)), 30.0)
@@ -491,7 +491,7 @@ def test_cli_planner_options_reach_the_planner_and_its_log(tmp_path, capsys):
 def test_the_batch_follows_the_time_left_and_the_models_cost():
     """At a measured cost per simulation and level, a batch is num_parallel_sims, or with
     target_iterations the largest power of two that lets the remaining iterations fit, between
-    num_parallel_sims and max_parallel_sims; either way no larger than lets MIN_LEVELS levels
+    min_parallel_sims and max_parallel_sims; either way no larger than lets MIN_LEVELS levels
     fit in the time left (at least 64); a fixed simulation budget never adapts (its plans depend
     on the seed alone)."""
     import time
@@ -506,23 +506,33 @@ def test_the_batch_follows_the_time_left_and_the_models_cost():
     assert planner._batch(near, 3, 0) == 512 and MIN_LEVELS == 3
     assert planner._batch(time.perf_counter() - 1.0, 3, 0) == 64  # past the deadline: the smallest batch
     targeted = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(
-        num_parallel_sims=256, max_parallel_sims=4096, target_iterations=10, max_depth=4, depth_beta=4.0))
+        min_parallel_sims=256, max_parallel_sims=4096, target_iterations=10, max_depth=4, depth_beta=4.0))
     targeted._level_s_per_sim = 1e-5
     # 10 iterations of depth 4 at 10 us: 1 s left affords 2,500 -> 2048; 10 s 25,000 -> capped at 4096;
-    # 0.1 s 250 -> raised to num_parallel_sims; 5 ms: 3 levels of 256 (7.7 ms) do not fit -> 128
+    # 0.1 s 250 -> raised to min_parallel_sims; 5 ms: 3 levels of 256 (7.7 ms) do not fit -> 128
     assert targeted._batch(time.perf_counter() + 1.0, 0, 0) == 2048
     assert targeted._batch(time.perf_counter() + 10.0, 0, 0) == 4096
     assert targeted._batch(time.perf_counter() + 0.1, 0, 0) == 256
     assert targeted._batch(time.perf_counter() + 0.005, 0, 0) == 128
     # after the target iterations, the next one is sized for the whole time left
     assert targeted._batch(time.perf_counter() + 0.1, 10, 0) == 2048
-    cheap, costly = (voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig()) for _ in range(2))
-    cheap._level_s_per_sim, costly._level_s_per_sim = 1e-6, 1e-4  # 1 us and 100 us a simulation and level
-    assert cheap._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.max_parallel_sims
-    assert costly._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.num_parallel_sims
+    # the defaults, 1 s left, 8 iterations of depth 15: 1 us a simulation and level affords 8,333
+    # (capped at 4096), 5 us 1,666 (1024), 100 us 83 (raised to 512)
+    cheap, middling, costly = (voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig()) for _ in range(3))
+    cheap._level_s_per_sim, middling._level_s_per_sim, costly._level_s_per_sim = 1e-6, 5e-6, 1e-4
+    assert cheap._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.max_parallel_sims == 4096
+    assert middling._batch(time.perf_counter() + 1.0, 0, 0) == 1024
+    assert costly._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.min_parallel_sims == 512
     fixed = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, simulations=4096))
     fixed._level_s_per_sim = 1e-5
     assert fixed._batch(near, 1, 2048) == 2048 and fixed._batch(near, 1, 3000) == 1096  # the rest of the budget
+
+
+def test_a_batch_floor_above_its_ceiling_is_refused():
+    with pytest.raises(ValueError, match="min_parallel_sims <= max_parallel_sims"):
+        voila.VOPPConfig(min_parallel_sims=8192)
+    with pytest.raises(ValueError, match="1 <= min_parallel_sims"):
+        voila.VOPPConfig(min_parallel_sims=0)
 
 
 class SlowTigerWorld(TigerWorld):
@@ -538,8 +548,8 @@ class SlowTigerWorld(TigerWorld):
 def test_a_cheap_model_plans_in_larger_batches_than_a_costly_one():
     """Under a time budget the batches follow the measured cost: Tiger's model (microseconds a
     state) grows them towards max_parallel_sims, the same model at 150 us a state keeps
-    num_parallel_sims (20 iterations of 4 levels of 128 would not fit in 0.5 s, nor do 20 of 64)."""
-    config = voila.VOPPConfig(num_parallel_sims=64, max_parallel_sims=1024, target_iterations=20, max_depth=4,
+    min_parallel_sims (20 iterations of 4 levels of 128 would not fit in 0.5 s, nor do 20 of 64)."""
+    config = voila.VOPPConfig(num_parallel_sims=64, min_parallel_sims=64, max_parallel_sims=1024, target_iterations=20, max_depth=4,
                               depth_beta=4.0, seed=0)
     cheap = voila.VOPP(TigerTask(), TigerWorld(), config)
     _, info = cheap.plan(tiger_belief(0.5), 0.5)

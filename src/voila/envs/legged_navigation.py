@@ -650,7 +650,7 @@ def _spec():
         eval_splits=tuple(f"config{c}" for c in CONFIGURATIONS),
         # A rendered image costs ~80 us, its exact likelihood ~60 us (2048 rows, one thread): 2048
         # simulations per iteration left 2 PORPP iterations per second; 256 leave ~15
-        planner_options={"vopp": {"num_parallel_sims": 256}},
+        planner_options={"vopp": {"num_parallel_sims": 256, "min_parallel_sims": 256}},
         collect_envs=500,  # 100 rounds for 50K transitions
         collect_episode_length=MAX_STEPS,
         assess_radii=(0.1, 0.3),  # metres: one sub-step at full speed, three

@@ -54,16 +54,19 @@ keeps its preferences until a simulation passes it again.
 
 Batch sizes: under a time budget each batch is sized from the time left and the measured cost of
 a level per simulation (``target_iterations``): the largest power of two that lets the remaining
-target iterations fit, at least ``num_parallel_sims`` and at most ``max_parallel_sims``. On the
+target iterations fit, at least ``min_parallel_sims`` and at most ``max_parallel_sims``. On the
 CPU a level's operations have a fixed cost of a few microseconds each whatever their size, so a
 cheap model (a simulator's true model) plans more simulations a second in larger batches (on
 FloorPositioning 1.4x as many in batches of 4,096 as of 2,048, 2x in batches of 16,384), while a
-costly one (a learned model's networks) keeps ``num_parallel_sims``; a batch is never larger
-than lets ``MIN_LEVELS`` levels fit before the deadline. Planning stops at the time budget (a
-descent stops early when the remaining time only covers the backup), unless a fixed budget
-``simulations`` is set: then every plan runs exactly that many simulations (iterations of
-``num_parallel_sims``, the last one what is left) whatever the time, and its result depends on
-the seed alone (the same on any machine, under any load, in any process).
+costly one (a learned model's networks) plans in smaller batches, down to ``min_parallel_sims``,
+so that several PORPP iterations still fit: each backup sharpens the policy that guides the
+next descent, and the same simulations in more iterations plan better (README, "Planner
+throughput"). A batch is never larger than lets ``MIN_LEVELS`` levels fit before the deadline.
+Planning stops at the time budget (a descent stops early when the remaining time only covers the
+backup), unless a fixed budget ``simulations`` is set: then every plan runs exactly that many
+simulations (iterations of ``num_parallel_sims``, the last one what is left) whatever the time,
+and its result depends on the seed alone (the same on any machine, under any load, in any
+process).
 
 Root parallelisation (``num_workers > 1``, CPU only): that many worker processes, one thread
 each, grow one tree each from the belief with seeds of their own for the same budget (and
@@ -118,21 +121,24 @@ class VOPPConfig:
     """Options of :class:`VOPP` (symbols as in the module docstring).
 
     What the defaults favour: many iterations a plan (every backup sharpens the PORPP policy
-    softmax(eta Psi) that guides the next descent), in batches of 2,048, grown to 4,096 where the
-    model is cheap enough for 8 iterations of those (FloorPositioning's true model: more
-    simulations a second, no worse plans; larger batches were faster still but planned slightly
-    worse: README, "Planner throughput"); the full depth from the first iteration (the
-    leaf heuristic values the frontier, so deep paths are informative early); few observation
-    branches per action node (k_o N^0.25), so that belief nodes keep enough simulations to hold
-    a mixture of hypotheses a few levels deep; action widening and the minimum leaf estimate
-    (see the module docstring). ``voila bench planner`` measures the default beside fixed batches.
+    softmax(eta Psi) that guides the next descent): batches sized so that 8 iterations fit, grown
+    up to 4,096 where the model is cheap (FloorPositioning's true model: more simulations a
+    second, no worse plans; larger batches were faster still but planned slightly worse) and
+    shrunk down to 512 where it is costly (a learned model: at the same number of simulations,
+    4 iterations of 512 planned better than one of 2,048; README, "Planner throughput"); the full
+    depth from the first iteration (the leaf heuristic values the frontier, so deep paths are
+    informative early); few observation branches per action node (k_o N^0.25), so that belief
+    nodes keep enough simulations to hold a mixture of hypotheses a few levels deep; action
+    widening and the minimum leaf estimate (see the module docstring). ``voila bench planner``
+    measures the default beside fixed batches.
     """
 
     eta: float = 2.0  # eta: temperature of the reference policy softmax(eta Psi) and of V
     gamma: float | None = None  # discount; None takes the task's
-    num_parallel_sims: int = 2048  # simulations descended together in an iteration (a fixed budget's batch; under a time budget the least, unless the deadline cuts it)
-    max_parallel_sims: int = 4096  # time budget: the most a batch grows to while target_iterations iterations still fit (<= num_parallel_sims: no growth)
-    target_iterations: int | None = 8  # time budget: batches sized from the time left and the measured cost so that about this many iterations fit (None: always num_parallel_sims)
+    num_parallel_sims: int = 2048  # simulations descended together in an iteration: a fixed budget's batch, and a time budget's with target_iterations=None
+    min_parallel_sims: int = 512  # time budget: the least a batch shrinks to where target_iterations iterations do not fit (a costly model), unless the deadline cuts it
+    max_parallel_sims: int = 4096  # time budget: the most a batch grows to while target_iterations iterations still fit
+    target_iterations: int | None = 8  # time budget: batches sized from the time left and the measured cost so that about this many iterations fit, between min_ and max_parallel_sims (None: always num_parallel_sims)
     max_depth: int = 15  # deepest level an iteration may reach
     depth_beta: float = 15.0  # depth schedule: depth_t = min(int(beta * t^alpha + 1), max_depth)
     depth_alpha: float = 1.0  # exponent of the depth schedule
@@ -156,7 +162,10 @@ class VOPPConfig:
             (self.eta > 0, f"eta must be > 0, got {self.eta}"),
             (self.gamma is None or 0 <= self.gamma <= 1, f"gamma must be in [0, 1], got {self.gamma}"),
             (self.num_parallel_sims >= 1, f"num_parallel_sims must be >= 1, got {self.num_parallel_sims}"),
-            (self.max_parallel_sims >= 1, f"max_parallel_sims must be >= 1, got {self.max_parallel_sims}"),
+            (
+                1 <= self.min_parallel_sims <= self.max_parallel_sims,
+                f"need 1 <= min_parallel_sims <= max_parallel_sims, got {self.min_parallel_sims} and {self.max_parallel_sims}",
+            ),
             (self.max_depth >= 1, f"max_depth must be >= 1, got {self.max_depth}"),
             (self.depth_beta > 0 and self.depth_alpha >= 0, "depth_beta must be > 0 and depth_alpha >= 0"),
             (self.k_o > 0 and self.alpha_o > 0, f"k_o and alpha_o must be > 0, got {self.k_o}, {self.alpha_o}"),
@@ -321,11 +330,11 @@ class VOPP(Planner):
         ``num_parallel_sims``, or the rest of the budget if smaller, so that a plan runs exactly
         that many and depends on the seed alone. Otherwise a power of two, at the measured cost
         per simulation and level: with ``target_iterations``, the largest batch that lets the
-        remaining target iterations fit at the next iteration's depth, at most ``max_parallel_sims``
-        and at least ``num_parallel_sims`` (a cheap model gets larger batches, whose
-        operations cost less per simulation; an expensive one keeps ``num_parallel_sims``);
-        without, ``num_parallel_sims``. Either way no larger than lets ``MIN_LEVELS`` levels fit
-        in the time left, and at least 64 (or ``num_parallel_sims`` if smaller)."""
+        remaining target iterations fit at the next iteration's depth, between
+        ``min_parallel_sims`` and ``max_parallel_sims`` (a cheap model gets larger batches, whose
+        operations cost less per simulation; a costly one smaller ones, so that its iterations
+        still fit); without, ``num_parallel_sims``. Either way no larger than lets ``MIN_LEVELS``
+        levels fit in the time left, and at least 64 (or the least configured batch if smaller)."""
         cfg = self.config
         if cfg.simulations is not None:
             return min(cfg.num_parallel_sims, cfg.simulations - done)
@@ -333,13 +342,14 @@ class VOPP(Planner):
             return cfg.num_parallel_sims
         left_s = max(deadline - time.perf_counter(), 0.0)
         cost = self._level_s_per_sim + 1e-12
-        batch = cfg.num_parallel_sims
+        batch = least = cfg.num_parallel_sims
         if cfg.target_iterations is not None:
+            least = cfg.min_parallel_sims
             left = max(cfg.target_iterations - iterations, 1)
             fits = _power_of_two_at_most(left_s / (left * cfg.depth_at(iterations + 1) * cost))
-            batch = max(min(fits, cfg.max_parallel_sims), cfg.num_parallel_sims)
+            batch = max(min(fits, cfg.max_parallel_sims), least)
         batch = min(batch, _power_of_two_at_most(left_s / (MIN_LEVELS * cost)))
-        return max(batch, min(64, cfg.num_parallel_sims))
+        return max(batch, min(64, least))
 
     # --- setup ----------------------------------------------------------------------------
     def _check_inputs(self, belief: ParticleBelief, time_budget_s: float) -> None:

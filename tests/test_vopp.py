@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import time
 
 import pytest
 import torch
@@ -494,12 +495,10 @@ def test_the_batch_follows_the_time_left_and_the_models_cost():
     min_parallel_sims and max_parallel_sims; either way no larger than lets MIN_LEVELS levels
     fit in the time left (at least 64); a fixed simulation budget never adapts (its plans depend
     on the seed alone)."""
-    import time
-
     from voila.planning.vopp import MIN_LEVELS
 
     planner = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, target_iterations=None))
-    planner._level_s_per_sim = 1e-5  # 10 us per simulation and level
+    planner._level_cost.first_guess(1, 1e-5)  # 10 us per simulation and level
     far = time.perf_counter() + 1000.0
     assert planner._batch(far, 0, 0) == 2048
     near = time.perf_counter() + 0.02  # 20 ms: 3 levels of 512 (15 ms) fit, of 1024 (31 ms) not
@@ -507,7 +506,7 @@ def test_the_batch_follows_the_time_left_and_the_models_cost():
     assert planner._batch(time.perf_counter() - 1.0, 3, 0) == 64  # past the deadline: the smallest batch
     targeted = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(
         min_parallel_sims=256, max_parallel_sims=4096, target_iterations=10, max_depth=4, depth_beta=4.0))
-    targeted._level_s_per_sim = 1e-5
+    targeted._level_cost.first_guess(1, 1e-5)
     # 10 iterations of depth 4 at 10 us: 1 s left affords 2,500 -> 2048; 10 s 25,000 -> capped at 4096;
     # 0.1 s 250 -> raised to min_parallel_sims; 5 ms: 3 levels of 256 (7.7 ms) do not fit -> 128
     assert targeted._batch(time.perf_counter() + 1.0, 0, 0) == 2048
@@ -519,13 +518,49 @@ def test_the_batch_follows_the_time_left_and_the_models_cost():
     # the defaults, 1 s left, 8 iterations of depth 15: 1 us a simulation and level affords 8,333
     # (capped at 4096), 5 us 1,666 (1024), 100 us 83 (raised to 512)
     cheap, middling, costly = (voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig()) for _ in range(3))
-    cheap._level_s_per_sim, middling._level_s_per_sim, costly._level_s_per_sim = 1e-6, 5e-6, 1e-4
+    for planner, per_sim in ((cheap, 1e-6), (middling, 5e-6), (costly, 1e-4)):
+        planner._level_cost.first_guess(1, per_sim)
     assert cheap._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.max_parallel_sims == 4096
     assert middling._batch(time.perf_counter() + 1.0, 0, 0) == 1024
     assert costly._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.min_parallel_sims == 512
     fixed = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, simulations=4096))
-    fixed._level_s_per_sim = 1e-5
+    fixed._level_cost.first_guess(1, 1e-5)
     assert fixed._batch(near, 1, 2048) == 2048 and fixed._batch(near, 1, 3000) == 1096  # the rest of the budget
+
+
+def test_the_level_cost_is_fitted_as_fixed_plus_per_simulation():
+    """Levels timed at two or more batch sizes give the fixed and the per-simulation cost (least
+    squares on each size's median, so one slow level does not move it); one size gives a
+    proportional cost; the first guess holds until a level is timed."""
+    from voila.planning.vopp import LevelCost
+
+    cost = LevelCost()
+    assert not cost.measured
+    cost.first_guess(64, 64 * 20e-6)
+    assert cost.seconds(1000) == pytest.approx(0.02)
+    cost.observe(4096, 2e-3 + 4096 * 0.3e-6)
+    assert cost.seconds(2048) == pytest.approx((2e-3 + 4096 * 0.3e-6) / 2)  # one size: proportional
+    for size in (512, 4096, 512, 1024):
+        cost.observe(size, 2e-3 + size * 0.3e-6)
+    cost.observe(4096, 1.0)  # one stall: the median of the size's last levels ignores it
+    assert cost.seconds(0) == pytest.approx(2e-3, rel=1e-6)
+    assert cost.seconds(10_000) == pytest.approx(2e-3 + 10_000 * 0.3e-6, rel=1e-6)
+    assert cost.largest_batch(2e-3 + 3000 * 0.3e-6) == 2048 and cost.largest_batch(1e-3) == 1
+    flat = LevelCost()
+    flat.observe(512, 1e-3)
+    flat.observe(4096, 0.9e-3)  # no slope to see: a constant cost
+    assert flat.seconds(100_000) == pytest.approx(0.95e-3)
+
+
+def test_a_fixed_cost_a_level_does_not_shrink_the_batches():
+    """A model whose levels cost mostly a fixed 2 ms (small operations) and 0.3 us a simulation:
+    timed first at 512, the batch grows to max_parallel_sims (1 s, 8 iterations of depth 15
+    afford 8.3 ms a level, 21,000 simulations), where a cost per simulation taken from the
+    512-batch (4.2 us) would have shrunk it to 1024."""
+    planner = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig())
+    planner._level_cost.observe(512, 2e-3 + 512 * 0.3e-6)
+    planner._level_cost.observe(2048, 2e-3 + 2048 * 0.3e-6)
+    assert planner._batch(time.perf_counter() + 1.0, 0, 0) == 4096
 
 
 def test_a_batch_floor_above_its_ceiling_is_refused():
@@ -539,8 +574,6 @@ class SlowTigerWorld(TigerWorld):
     """Tiger at a costly model's price: 150 us a state in every transition call."""
 
     def sample_next_states(self, states, actions, generator=None):
-        import time
-
         time.sleep(150e-6 * states.shape[0])
         return super().sample_next_states(states, actions, generator)
 

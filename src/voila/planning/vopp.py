@@ -99,7 +99,9 @@ moved blocks, simulations still going), which sizes those subsets.
 from __future__ import annotations
 
 import math
+import statistics
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import torch
@@ -221,7 +223,7 @@ class VOPP(Planner):
         self.tree: BeliefTree | None = None
         self._generator: torch.Generator | None = None
         self._backup_s_per_level = 0.0  # running estimate, to stop the descent in time
-        self._level_s_per_sim: float | None = None  # running estimate of a descent level's cost per simulation
+        self._level_cost = LevelCost()  # a descent level's time against its batch, from the levels timed
         self._workers: parallel.WorkerPool | None = None  # num_workers > 1: started here, outside any plan's budget
         self._worker_key: int | None = None  # this planner's id in its worker pool
         self._fresh_tree = False  # the tree was just made (here): the first plan uses it as it is
@@ -269,7 +271,7 @@ class VOPP(Planner):
                     break
                 sims_per_iteration = self._batch(deadline, iterations, simulations)
                 # stop where not even one level and its backup would finish within the budget
-                level_s = LEVEL_MARGIN * (self._level_s_per_sim or 0.0) * sims_per_iteration
+                level_s = LEVEL_MARGIN * self._level_cost.seconds(sims_per_iteration)
                 if time.perf_counter() + level_s + 2 * self._backup_s_per_level >= deadline:
                     break
             root_visits = tree["action_visits"][ROOT]
@@ -338,17 +340,17 @@ class VOPP(Planner):
         cfg = self.config
         if cfg.simulations is not None:
             return min(cfg.num_parallel_sims, cfg.simulations - done)
-        if self._level_s_per_sim is None:
+        cost = self._level_cost
+        if not cost.measured:
             return cfg.num_parallel_sims
         left_s = max(deadline - time.perf_counter(), 0.0)
-        cost = self._level_s_per_sim + 1e-12
         batch = least = cfg.num_parallel_sims
         if cfg.target_iterations is not None:
             least = cfg.min_parallel_sims
             left = max(cfg.target_iterations - iterations, 1)
-            fits = _power_of_two_at_most(left_s / (left * cfg.depth_at(iterations + 1) * cost))
+            fits = cost.largest_batch(left_s / (left * cfg.depth_at(iterations + 1)))
             batch = max(min(fits, cfg.max_parallel_sims), least)
-        batch = min(batch, _power_of_two_at_most(left_s / (MIN_LEVELS * cost)))
+        batch = min(batch, cost.largest_batch(left_s / MIN_LEVELS))
         return max(batch, min(64, least))
 
     # --- setup ----------------------------------------------------------------------------
@@ -364,9 +366,9 @@ class VOPP(Planner):
             raise ValueError(f"time_budget_s must be a finite number > 0, got {time_budget_s!r}")
 
     def _measure_model(self, device: torch.device, rows: int = 64) -> None:
-        """A first estimate of a descent level's cost per simulation: one timed transition,
-        observation and likelihood call on ``rows`` states of b_0 (small calls cost more per row,
-        so the estimate errs on the slow side; the descent refines it)."""
+        """A first estimate of a descent level's cost: one timed transition, observation and
+        likelihood call on ``rows`` states of b_0, taken as proportional to the batch (small calls
+        cost more per row, so the estimate errs on the slow side) until the descent times levels."""
         wm = self.world_model
         generator = torch.Generator(device).manual_seed(0)  # its own: no other random stream moves
         with torch.no_grad(), unchecked():
@@ -375,7 +377,7 @@ class VOPP(Planner):
             start = time.perf_counter()
             next_states = wm.sample_next_states(states, actions, generator=generator)
             wm.latent_log_likelihood(next_states, actions, wm.sample_latents(next_states, actions, generator=generator))
-            self._level_s_per_sim = (time.perf_counter() - start) / rows
+            self._level_cost.first_guess(rows, time.perf_counter() - start)
 
     def _prepare(self, device: torch.device) -> BeliefTree:
         """The tree (created once per device, reset otherwise) and the random generator."""
@@ -426,12 +428,11 @@ class VOPP(Planner):
             nodes, states, active, num_active = self._step_level(nodes, states, active)
             levels.append(nodes)
             now = time.perf_counter()
-            per_sim = (now - level_start) / n
-            self._level_s_per_sim = per_sim if self._level_s_per_sim is None else 0.5 * (self._level_s_per_sim + per_sim)
+            self._level_cost.observe(n, now - level_start)
             if num_active == 0:
                 break
             # stop where the next level and the backup of all levels would pass the deadline
-            if now + LEVEL_MARGIN * self._level_s_per_sim * n + (len(levels) + 1) * self._backup_s_per_level >= deadline:
+            if now + LEVEL_MARGIN * self._level_cost.seconds(n) + (len(levels) + 1) * self._backup_s_per_level >= deadline:
                 break
         return levels, steps, len(levels) - 1
 
@@ -660,6 +661,61 @@ class VOPP(Planner):
         scratch.index_copy_(0, nodes, position)
         keep = (scratch.index_select(0, nodes) == position) & (nodes != SINK)
         return nodes.index_select(0, torch.nonzero(keep).squeeze(1))
+
+
+class LevelCost:
+    """A descent level's wall-clock time for a batch of n simulations, ``fixed_s + per_sim_s * n``:
+    on the CPU a level's operations cost a few microseconds each whatever their size, so a cost
+    per simulation taken from one batch size misjudges another (from small batches it would
+    shrink the next batch further). Fitted by least squares to the median of the last
+    ``window`` levels timed at each batch size; proportional to n while one size has been timed."""
+
+    def __init__(self, window: int = 5):
+        self._timed: dict[int, deque[float]] = {}  # batch size -> its last levels' seconds
+        self._guess: tuple[int, float] | None = None  # (rows, seconds) before any level is timed
+        self._window = window
+        self._fit = (0.0, 0.0)  # (fixed_s, per_sim_s)
+
+    @property
+    def measured(self) -> bool:
+        return bool(self._timed) or self._guess is not None
+
+    def first_guess(self, n: int, seconds: float) -> None:
+        """A prior estimate (``seconds`` for n simulations), used until a level is timed."""
+        self._guess = (n, seconds)
+        if not self._timed:
+            self._fit = (0.0, seconds / n)
+
+    def observe(self, n: int, seconds: float) -> None:
+        """One level of n simulations took ``seconds``."""
+        self._timed.setdefault(n, deque(maxlen=self._window)).append(seconds)
+        points = [(size, statistics.median(times)) for size, times in self._timed.items()]
+        if len(points) == 1:
+            (size, t), = points
+            self._fit = (0.0, t / size)
+            return
+        mean_n = sum(size for size, _ in points) / len(points)
+        mean_t = sum(t for _, t in points) / len(points)
+        spread = sum((size - mean_n) ** 2 for size, _ in points)
+        per_sim = sum((size - mean_n) * (t - mean_t) for size, t in points) / spread
+        fixed = mean_t - per_sim * mean_n
+        if per_sim <= 0:  # noise hides the slope: a constant cost
+            fixed, per_sim = max(mean_t, 0.0), 0.0
+        elif fixed < 0:  # through the origin instead
+            fixed, per_sim = 0.0, sum(size * t for size, t in points) / sum(size * size for size, _ in points)
+        self._fit = (fixed, per_sim)
+
+    def seconds(self, n: int) -> float:
+        """The estimated time of a level of n simulations."""
+        fixed, per_sim = self._fit
+        return fixed + per_sim * n
+
+    def largest_batch(self, budget_s: float) -> int:
+        """The largest power of two n whose level fits in ``budget_s`` (1 where none does)."""
+        fixed, per_sim = self._fit
+        if per_sim <= 0:
+            return 1 << 30 if fixed <= budget_s else 1
+        return _power_of_two_at_most((budget_s - fixed) / per_sim)
 
 
 _UNTRIED_LOGIT = 1e4  # eta Psi of an opened action not yet tried at a node: far above any preference

@@ -528,39 +528,44 @@ def test_the_batch_follows_the_time_left_and_the_models_cost():
     assert fixed._batch(near, 1, 2048) == 2048 and fixed._batch(near, 1, 3000) == 1096  # the rest of the budget
 
 
-def test_the_level_cost_is_fitted_as_fixed_plus_per_simulation():
-    """Levels timed at two or more batch sizes give the fixed and the per-simulation cost (least
-    squares on each size's median, so one slow level does not move it); one size gives a
-    proportional cost; the first guess holds until a level is timed."""
+def test_the_level_cost_sizes_batches_at_the_largest_recent_batch():
+    """Batches are sized at the cost per simulation of the largest size among the recent levels
+    (small batches, dearer per simulation, do not shrink them); a timed size's level time is its
+    median (one slow level does not move it); the first guess holds until a level is timed; old
+    levels leave the window."""
     from voila.planning.vopp import LevelCost
 
-    cost = LevelCost()
+    def level_s(n):  # a fixed 2 ms and 0.3 us a simulation
+        return 2e-3 + n * 0.3e-6
+
+    cost = LevelCost(window=12)
     assert not cost.measured
     cost.first_guess(64, 64 * 20e-6)
-    assert cost.seconds(1000) == pytest.approx(0.02)
-    cost.observe(4096, 2e-3 + 4096 * 0.3e-6)
-    assert cost.seconds(2048) == pytest.approx((2e-3 + 4096 * 0.3e-6) / 2)  # one size: proportional
-    for size in (512, 4096, 512, 1024):
-        cost.observe(size, 2e-3 + size * 0.3e-6)
-    cost.observe(4096, 1.0)  # one stall: the median of the size's last levels ignores it
-    assert cost.seconds(0) == pytest.approx(2e-3, rel=1e-6)
-    assert cost.seconds(10_000) == pytest.approx(2e-3 + 10_000 * 0.3e-6, rel=1e-6)
-    assert cost.largest_batch(2e-3 + 3000 * 0.3e-6) == 2048 and cost.largest_batch(1e-3) == 1
-    flat = LevelCost()
-    flat.observe(512, 1e-3)
-    flat.observe(4096, 0.9e-3)  # no slope to see: a constant cost
-    assert flat.seconds(100_000) == pytest.approx(0.95e-3)
+    assert cost.measured and cost.seconds(1000) == pytest.approx(0.02)
+    for size in (512, 4096, 512, 1024, 4096, 64, 64, 64, 4096):
+        cost.observe(size, level_s(size))
+    cost.observe(4096, 1.0)  # one stall
+    assert cost.seconds(4096) == pytest.approx(level_s(4096)) and cost.seconds(64) == pytest.approx(level_s(64))
+    assert cost.seconds(8192) == pytest.approx(2 * level_s(4096))  # past the largest: proportionally
+    assert cost.largest_batch(2 * level_s(4096)) == 8192 and cost.largest_batch(level_s(4096) / 5000) == 1
+    for _ in range(12):  # the machine slows down 3x and plans smaller batches: the old levels are forgotten
+        cost.observe(2048, 3 * level_s(2048))
+    assert cost.seconds(4096) == pytest.approx(6 * level_s(2048))
 
 
-def test_a_fixed_cost_a_level_does_not_shrink_the_batches():
-    """A model whose levels cost mostly a fixed 2 ms (small operations) and 0.3 us a simulation:
-    timed first at 512, the batch grows to max_parallel_sims (1 s, 8 iterations of depth 15
-    afford 8.3 ms a level, 21,000 simulations), where a cost per simulation taken from the
-    512-batch (4.2 us) would have shrunk it to 1024."""
+def test_small_batches_at_the_end_of_a_plan_do_not_shrink_the_next():
+    """A model whose levels cost mostly a fixed 2 ms (small operations) and 0.3 us a simulation,
+    timed at 4096 and then at the small batches that end a plan (64 and 512): the next batch is
+    max_parallel_sims again (1 s, 8 iterations of depth 15 afford 8.3 ms a level), where a cost
+    per simulation averaged over those levels would have shrunk it."""
     planner = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig())
-    planner._level_cost.observe(512, 2e-3 + 512 * 0.3e-6)
-    planner._level_cost.observe(2048, 2e-3 + 2048 * 0.3e-6)
+    for size in (4096,) * 14 + (512, 64, 64):
+        planner._level_cost.observe(size, 2e-3 + size * 0.3e-6)
     assert planner._batch(time.perf_counter() + 1.0, 0, 0) == 4096
+    only_small = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig())
+    # a fresh planner's first level, 2.15 ms for 512: it grows (1024 would take 4.3 ms proportionally)
+    only_small._level_cost.observe(512, 2e-3 + 512 * 0.3e-6)
+    assert only_small._batch(time.perf_counter() + 1.0, 0, 0) == 1024
 
 
 def test_a_batch_floor_above_its_ceiling_is_refused():

@@ -52,21 +52,21 @@ depth of an iteration t = 1, 2, ... is min(int(depth_beta * t^depth_alpha + 1), 
 Only visited nodes are backed up (their Q can have changed); a node off this iteration's paths
 keeps its preferences until a simulation passes it again.
 
-Batch sizes: under a time budget each batch is sized from the time left and the measured cost of
-a level per simulation (``target_iterations``): the largest power of two that lets the remaining
-target iterations fit, at least ``min_parallel_sims`` and at most ``max_parallel_sims``. On the
-CPU a level's operations have a fixed cost of a few microseconds each whatever their size, so a
-cheap model (a simulator's true model) plans more simulations a second in larger batches (on
-FloorPositioning 1.4x as many in batches of 4,096 as of 2,048, 2x in batches of 16,384), while a
-costly one (a learned model's networks) plans in smaller batches, down to ``min_parallel_sims``,
-so that several PORPP iterations still fit: each backup sharpens the policy that guides the
-next descent, and the same simulations in more iterations plan better (README, "Planner
-throughput"). A batch is never larger than lets ``MIN_LEVELS`` levels fit before the deadline.
-Planning stops at the time budget (a descent stops early when the remaining time only covers the
-backup), unless a fixed budget ``simulations`` is set: then every plan runs exactly that many
-simulations (iterations of ``num_parallel_sims``, the last one what is left) whatever the time,
-and its result depends on the seed alone (the same on any machine, under any load, in any
-process).
+Batch sizes: under a time budget each batch is sized from the time left and the measured cost of a
+level (``target_iterations``): the largest power of two that lets the remaining target iterations
+fit, at least ``min_parallel_sims`` and at most ``max_parallel_sims``. On the CPU a level's
+operations have a fixed cost of a few microseconds each whatever their size (a level's cost is
+fitted as a fixed part plus a part per simulation: :class:`LevelCost`), so a cheap model (a
+simulator's true model) plans more simulations a second in larger batches (on FloorPositioning 1.4x
+as many in batches of 4,096 as of 2,048, 2x in batches of 16,384), while a costly one (a learned
+model's networks) plans in smaller batches, down to ``min_parallel_sims``, so that several PORPP
+iterations still fit: each backup sharpens the policy that guides the next descent, and the same
+simulations in more iterations plan better (README, "Planner throughput"). A batch is never larger
+than lets ``MIN_LEVELS`` levels fit before the deadline. Planning stops at the time budget (a
+descent stops early when the remaining time only covers the backup), unless a fixed budget
+``simulations`` is set: then every plan runs exactly that many simulations (iterations of
+``num_parallel_sims``, the last one what is left) whatever the time, and its result depends on the
+seed alone (the same on any machine, under any load, in any process).
 
 Root parallelisation (``num_workers > 1``, CPU only): that many worker processes, one thread
 each, grow one tree each from the belief with seeds of their own for the same budget (and
@@ -331,7 +331,7 @@ class VOPP(Planner):
         """Simulations of the next iteration (``done`` so far). With a fixed ``simulations``:
         ``num_parallel_sims``, or the rest of the budget if smaller, so that a plan runs exactly
         that many and depends on the seed alone. Otherwise a power of two, at the measured cost
-        per simulation and level: with ``target_iterations``, the largest batch that lets the
+        of a level (:class:`LevelCost`): with ``target_iterations``, the largest batch that lets the
         remaining target iterations fit at the next iteration's depth, between
         ``min_parallel_sims`` and ``max_parallel_sims`` (a cheap model gets larger batches, whose
         operations cost less per simulation; a costly one smaller ones, so that its iterations
@@ -664,58 +664,48 @@ class VOPP(Planner):
 
 
 class LevelCost:
-    """A descent level's wall-clock time for a batch of n simulations, ``fixed_s + per_sim_s * n``:
-    on the CPU a level's operations cost a few microseconds each whatever their size, so a cost
-    per simulation taken from one batch size misjudges another (from small batches it would
-    shrink the next batch further). Fitted by least squares to the median of the last
-    ``window`` levels timed at each batch size; proportional to n while one size has been timed."""
+    """A descent level's wall-clock time for a batch of n simulations, from the last ``window``
+    levels (recent ones only: the machine's load changes), each size by the median of its levels.
 
-    def __init__(self, window: int = 5):
-        self._timed: dict[int, deque[float]] = {}  # batch size -> its last levels' seconds
-        self._guess: tuple[int, float] | None = None  # (rows, seconds) before any level is timed
-        self._window = window
-        self._fit = (0.0, 0.0)  # (fixed_s, per_sim_s)
+    On the CPU a level's operations cost a few microseconds each whatever their size, so small
+    batches cost more per simulation than large ones: a cost per simulation taken from them would
+    shrink the next batch further, and from there the batch would not grow back. Batches are
+    therefore sized at the cost per simulation of the largest size among the recent levels
+    (:meth:`largest_batch`; growth past it is judged proportionally, which errs on the safe
+    side), while the time of a level of a size timed recently is that size's own median
+    (:meth:`seconds`, for the deadline)."""
+
+    def __init__(self, window: int = 60):
+        self._recent: deque[tuple[int, float]] = deque(maxlen=window)  # (batch, seconds) of the last levels
+        self._median: dict[int, float] = {}  # batch size -> median seconds among the recent levels
+        self._per_sim: float | None = None  # seconds per simulation at the largest recent size
 
     @property
     def measured(self) -> bool:
-        return bool(self._timed) or self._guess is not None
+        return self._per_sim is not None
 
     def first_guess(self, n: int, seconds: float) -> None:
-        """A prior estimate (``seconds`` for n simulations), used until a level is timed."""
-        self._guess = (n, seconds)
-        if not self._timed:
-            self._fit = (0.0, seconds / n)
+        """A prior estimate (``seconds`` for n simulations, proportional), until a level is timed."""
+        if not self._recent:
+            self._per_sim = seconds / n
 
     def observe(self, n: int, seconds: float) -> None:
         """One level of n simulations took ``seconds``."""
-        self._timed.setdefault(n, deque(maxlen=self._window)).append(seconds)
-        points = [(size, statistics.median(times)) for size, times in self._timed.items()]
-        if len(points) == 1:
-            (size, t), = points
-            self._fit = (0.0, t / size)
-            return
-        mean_n = sum(size for size, _ in points) / len(points)
-        mean_t = sum(t for _, t in points) / len(points)
-        spread = sum((size - mean_n) ** 2 for size, _ in points)
-        per_sim = sum((size - mean_n) * (t - mean_t) for size, t in points) / spread
-        fixed = mean_t - per_sim * mean_n
-        if per_sim <= 0:  # noise hides the slope: a constant cost
-            fixed, per_sim = max(mean_t, 0.0), 0.0
-        elif fixed < 0:  # through the origin instead
-            fixed, per_sim = 0.0, sum(size * t for size, t in points) / sum(size * size for size, _ in points)
-        self._fit = (fixed, per_sim)
+        self._recent.append((n, seconds))
+        by_size: dict[int, list[float]] = {}
+        for size, t in self._recent:
+            by_size.setdefault(size, []).append(t)
+        self._median = {size: statistics.median(times) for size, times in by_size.items()}
+        largest = max(self._median)
+        self._per_sim = self._median[largest] / largest
 
     def seconds(self, n: int) -> float:
         """The estimated time of a level of n simulations."""
-        fixed, per_sim = self._fit
-        return fixed + per_sim * n
+        return self._median.get(n, (self._per_sim or 0.0) * n)
 
     def largest_batch(self, budget_s: float) -> int:
         """The largest power of two n whose level fits in ``budget_s`` (1 where none does)."""
-        fixed, per_sim = self._fit
-        if per_sim <= 0:
-            return 1 << 30 if fixed <= budget_s else 1
-        return _power_of_two_at_most((budget_s - fixed) / per_sim)
+        return _power_of_two_at_most(budget_s / (self._per_sim or 1e-12))
 
 
 _UNTRIED_LOGIT = 1e4  # eta Psi of an opened action not yet tried at a node: far above any preference

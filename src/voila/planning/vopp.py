@@ -55,8 +55,8 @@ keeps its preferences until a simulation passes it again.
 Batch sizes: under a time budget each batch is sized from the time left and the measured cost of a
 level (``target_iterations``): the largest power of two that lets the remaining target iterations
 fit, at least ``min_parallel_sims`` and at most ``max_parallel_sims``. On the CPU a level's
-operations have a fixed cost of a few microseconds each whatever their size (a level's cost is
-fitted as a fixed part plus a part per simulation: :class:`LevelCost`), so a cheap model (a
+operations have a fixed cost of a few microseconds each whatever their size (batches are sized at
+the cost per simulation of the largest recent one: :class:`LevelCost`), so a cheap model (a
 simulator's true model) plans more simulations a second in larger batches (on FloorPositioning 1.4x
 as many in batches of 4,096 as of 2,048, 2x in batches of 16,384), while a costly one (a learned
 model's networks) plans in smaller batches, down to ``min_parallel_sims``, so that several PORPP

@@ -379,11 +379,16 @@ def test_a_reset_tree_hands_out_empty_rows(leaf_estimate):
     planner.plan(problem.initial_belief(200, generator=torch.Generator().manual_seed(0)), 30.0)
     tree = planner.tree
     assert tree.capacity > start_capacity and tree.num_nodes > start_capacity  # the tables grew
+    capacity, half_full = tree.capacity, tree.num_nodes > tree.capacity // 2
     tree.reset()
+    # a tree that filled more than half of the tables doubles them at the reset (not mid-plan)
+    assert tree.capacity == (2 * capacity if half_full else capacity) and tree.num_nodes == 2
     for name in CLEARED:
         assert not tree[name][1:].any(), name
     empty_leaf = torch.inf if leaf_estimate == "min" else 0.0
     assert (tree["leaf_total"][1:] == empty_leaf).all()
+    tree.reset()  # two nodes: the tables stay
+    assert tree.capacity == (2 * capacity if half_full else capacity)
 
 
 def floor_positioning_tree(config: voila.VOPPConfig, seed: int):

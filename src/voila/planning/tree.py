@@ -106,7 +106,7 @@ class BeliefTree:
         pool = min(ORDER_POOL, max(1024, (1 << 22) // num_actions))  # at most ~4M entries
         keys = torch.rand(pool, num_actions, generator=generator, device=device)
         self.action_orders = keys.argsort(dim=1).argsort(dim=1).to(torch.int16)  # [pool, A]
-        self.reset(generator)
+        self._empty(generator)
 
     def __getitem__(self, name: str) -> torch.Tensor:
         return self.tables[name]
@@ -123,7 +123,20 @@ class BeliefTree:
         """Empty the tree (keeping its buffers): only the sink and a fresh root remain.
 
         The rows the last tree used are cleared here, one pass per table (rows beyond them are
-        still clear), so that :meth:`new_nodes` hands out rows that are already empty."""
+        still clear), so that :meth:`new_nodes` hands out rows that are already empty. Where the
+        last tree filled more than half of the tables (or of the child pool), they are doubled
+        here, empty, rather than grown by copying in the middle of the next plan's descent, where
+        allocating and clearing a million rows stalls a level by a few hundred milliseconds."""
+        if self.num_nodes > self.capacity // 2:
+            self.tables = {k: torch.empty((2 * t.shape[0], *t.shape[1:]), dtype=t.dtype, device=t.device)
+                           for k, t in self.tables.items()}
+            self.num_nodes = self.capacity  # every row to be cleared
+        if self.pool_used > self.child_pool.numel() // 2:
+            self.child_pool = torch.empty(2 * self.child_pool.numel(), dtype=torch.long, device=self.device)
+        self._empty(generator)
+
+    def _empty(self, generator: torch.Generator | None) -> None:
+        """Clear the rows in use and start the sink and a fresh root."""
         self._clear(slice(0, self.num_nodes))
         self.num_nodes = 0
         self.pool_used = 0

@@ -573,6 +573,17 @@ def test_small_batches_at_the_end_of_a_plan_do_not_shrink_the_next():
     assert only_small._batch(time.perf_counter() + 1.0, 0, 0) == 1024
 
 
+def test_an_option_of_the_wrong_kind_is_refused_by_name():
+    """A string where a number belongs (as --planner-option passes a word through) names the option."""
+    with pytest.raises(TypeError, match="min_parallel_sims must be int, got 'abc'"):
+        voila.VOPPConfig(min_parallel_sims="abc")
+    with pytest.raises(TypeError, match="eta must be float, got True"):
+        voila.VOPPConfig(eta=True)
+    with pytest.raises(TypeError, match="simulations must be int or None, got 2.5"):
+        voila.VOPPConfig(simulations=2.5)
+    assert voila.VOPPConfig(eta=3, gamma=None, device="cpu").eta == 3  # an int where a float belongs
+
+
 def test_a_batch_floor_above_its_ceiling_is_refused():
     with pytest.raises(ValueError, match="min_parallel_sims <= max_parallel_sims"):
         voila.VOPPConfig(min_parallel_sims=8192)

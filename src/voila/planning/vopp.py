@@ -102,7 +102,7 @@ import math
 import statistics
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 
@@ -114,6 +114,7 @@ from voila.planning.tree import LEAF_ESTIMATES, ROOT, SINK, BeliefTree
 from voila.pomdp import Task, WorldModel, unchecked
 
 
+_OPTION_TYPES = {"int": (int,), "float": (int, float), "str": (str,)}  # VOPPConfig's annotations, checked
 MIN_LEVELS = 3  # a batch is cut to what lets this many descent levels fit in the time left
 LEVEL_MARGIN = 1.5  # a level is started only if 1.5x its estimated cost fits before the deadline
 
@@ -123,16 +124,17 @@ class VOPPConfig:
     """Options of :class:`VOPP` (symbols as in the module docstring).
 
     What the defaults favour: many iterations a plan (every backup sharpens the PORPP policy
-    softmax(eta Psi) that guides the next descent): batches sized so that 8 iterations fit, grown
-    up to 4,096 where the model is cheap (FloorPositioning's true model: more simulations a
-    second, no worse plans; larger batches were faster still but planned slightly worse) and
-    shrunk down to 512 where it is costly (a learned model: at the same number of simulations,
-    4 iterations of 512 planned better than one of 2,048; README, "Planner throughput"); the full
-    depth from the first iteration (the leaf heuristic values the frontier, so deep paths are
-    informative early); few observation branches per action node (k_o N^0.25), so that belief
-    nodes keep enough simulations to hold a mixture of hypotheses a few levels deep; action
-    widening and the minimum leaf estimate (see the module docstring). ``voila bench planner``
-    measures the default beside fixed batches.
+    softmax(eta Psi) that guides the next descent): batches sized so that 8 iterations fit, grown up
+    to 4,096 where the model is cheap (FloorPositioning's true model: more simulations a second, no
+    worse plans; larger batches were faster still but planned slightly worse) and shrunk down to 512
+    where it is costly (a learned model; at the same number of simulations, 4 iterations of 512
+    planned better than one of 2,048 with FloorPositioning's true model, and under a time budget the
+    learned model planned no worse in 512s: README, "Planner throughput"); the full depth from the
+    first iteration (the leaf heuristic values the frontier, so deep paths are informative early);
+    few observation branches per action node (k_o N^0.25), so that belief nodes keep enough
+    simulations to hold a mixture of hypotheses a few levels deep; action widening and the minimum
+    leaf estimate (see the module docstring). ``voila bench planner`` measures the default beside
+    fixed batches.
     """
 
     eta: float = 2.0  # eta: temperature of the reference policy softmax(eta Psi) and of V
@@ -160,6 +162,13 @@ class VOPPConfig:
     seed: int = 0  # seed of the planner's random generator
 
     def __post_init__(self):
+        for field in fields(self):  # numbers and names of the annotated kind first
+            kinds = [kind.strip() for kind in field.type.split("|")]
+            allowed = tuple(t for kind in kinds for t in _OPTION_TYPES.get(kind, ()))
+            value = getattr(self, field.name)
+            if allowed and not (value is None and "None" in kinds):
+                if isinstance(value, bool) or not isinstance(value, allowed):
+                    raise TypeError(f"{field.name} must be {' or '.join(kinds)}, got {value!r}")
         checks = [
             (self.eta > 0, f"eta must be > 0, got {self.eta}"),
             (self.gamma is None or 0 <= self.gamma <= 1, f"gamma must be in [0, 1], got {self.gamma}"),

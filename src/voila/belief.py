@@ -52,6 +52,7 @@ from dataclasses import dataclass
 
 import torch
 
+from voila.options import check_kinds
 from voila.pomdp import WorldModel, check_observations, check_states
 
 
@@ -67,6 +68,7 @@ class FilterConfig:
     stage_bandwidth: float = 0.3  # h of the Liu-West move after each stage: noise sd h x the weighted sd, in (0, 1)
 
     def __post_init__(self):
+        check_kinds(self)
         if self.max_stages < 0:
             raise ValueError(f"max_stages must be >= 0 (0: plain SIR), got {self.max_stages}")
         if not 0 < self.stage_bandwidth < 1:

@@ -6,6 +6,22 @@ import json
 from dataclasses import fields
 from typing import Any
 
+_KINDS = {"int": (int,), "float": (int, float), "str": (str,)}  # annotations whose values check_kinds checks
+
+
+def check_kinds(config) -> None:
+    """Raise a TypeError naming the field where a dataclass ``config``'s value is not of its
+    annotated kind (``int``, ``float``, ``str``, each maybe ``| None``; an int passes for a float,
+    a bool for neither): e.g. a word where ``--planner-option`` wanted a number. Other
+    annotations are not checked."""
+    for field in fields(config):
+        kinds = [kind.strip() for kind in field.type.split("|")]
+        allowed = tuple(t for kind in kinds for t in _KINDS.get(kind, ()))
+        value = getattr(config, field.name)
+        if allowed and not (value is None and "None" in kinds):
+            if isinstance(value, bool) or not isinstance(value, allowed):
+                raise TypeError(f"{field.name} must be {' or '.join(kinds)}, got {value!r}")
+
 
 def option_names(config_cls, exclude: tuple[str, ...] = ()) -> list[str]:
     """The fields of ``config_cls`` that ``KEY=VALUE`` options may set (not those in ``exclude``,

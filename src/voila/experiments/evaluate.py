@@ -337,6 +337,7 @@ class Evaluation:
             probe = make_planner(config.planner, problem.task, world_model, seed=config.seed, lam=config.lam,
                                  workers=config.workers, options=planner_config_options(problem, config))
             header["planner_options"] = planner_options(probe)
+            filter_config(problem, config)  # a filter option of the wrong kind or range fails before the log opens
         self.header = json.loads(json.dumps(header))  # as the log holds it (tuples become lists)
         self.log = EpisodeLog(str(json_path) + ".episodes.jsonl", self.header) if json_path is not None else None
         self.seeds = range(config.seed, config.seed + config.episodes)

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import torch
 
 from voila.belief import ParticleBelief
+from voila.options import check_kinds
 from voila.planning.base import Planner
 from voila.pomdp import Task, WorldModel, unchecked
 
@@ -18,6 +19,11 @@ class GreedyConfig:
 
     num_samples: int = 1024  # root states drawn from the belief per action
     seed: int = 0  # seed of the planner's own random generator
+
+    def __post_init__(self):
+        check_kinds(self)
+        if self.num_samples < 1:
+            raise ValueError(f"num_samples must be >= 1, got {self.num_samples}")
 
 
 class GreedyPlanner(Planner):

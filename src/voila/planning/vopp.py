@@ -102,19 +102,19 @@ import math
 import statistics
 import time
 from collections import deque
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 
 from voila.belief import ParticleBelief
 from voila.ops import select
+from voila.options import check_kinds
 from voila.planning import parallel
 from voila.planning.base import Planner
 from voila.planning.tree import LEAF_ESTIMATES, ROOT, SINK, BeliefTree
 from voila.pomdp import Task, WorldModel, unchecked
 
 
-_OPTION_TYPES = {"int": (int,), "float": (int, float), "str": (str,)}  # VOPPConfig's annotations, checked
 MIN_LEVELS = 3  # a batch is cut to what lets this many descent levels fit in the time left
 LEVEL_MARGIN = 1.5  # a level is started only if 1.5x its estimated cost fits before the deadline
 
@@ -162,13 +162,7 @@ class VOPPConfig:
     seed: int = 0  # seed of the planner's random generator
 
     def __post_init__(self):
-        for field in fields(self):  # numbers and names of the annotated kind first
-            kinds = [kind.strip() for kind in field.type.split("|")]
-            allowed = tuple(t for kind in kinds for t in _OPTION_TYPES.get(kind, ()))
-            value = getattr(self, field.name)
-            if allowed and not (value is None and "None" in kinds):
-                if isinstance(value, bool) or not isinstance(value, allowed):
-                    raise TypeError(f"{field.name} must be {' or '.join(kinds)}, got {value!r}")
+        check_kinds(self)  # numbers and names of the annotated kind first
         checks = [
             (self.eta > 0, f"eta must be > 0, got {self.eta}"),
             (self.gamma is None or 0 <= self.gamma <= 1, f"gamma must be in [0, 1], got {self.gamma}"),

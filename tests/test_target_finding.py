@@ -270,6 +270,31 @@ def test_reality_split_runs_in_the_gymnasium_env():
     assert reward in (-1.0, -500.0, 100.0) and info["state"].shape == (16,)
 
 
+def test_a_planner_may_test_collisions_with_a_margin_the_world_does_not(problem):
+    from voila.experiments.evaluate import EvaluationConfig, planning_task
+
+    # box 1 moved left, its right face at x = -0.975: 2 cm from it is free for the world and a
+    # collision with a 3 cm margin, 4 cm from it free for both
+    box1 = (-1.2, BOX_CENTRES[0][1])
+    near = state(-0.975 + tf.ROBOT_RADIUS + 0.02, 0.85, math.pi, box1=box1)
+    a = torch.tensor([1])
+    assert planning_task(problem, EvaluationConfig(model="some/learned/model")) is problem.task  # no option: the task's own
+    wider = planning_task(problem, EvaluationConfig(planning_task_options=(("collision_margin", 0.03),)))
+    assert wider.collision_margin == 0.03 and problem.task.collision_margin == 0.0
+    assert not problem.task.is_terminal(near) and problem.task.reward(near, a, near).item() == -1.0
+    assert wider.is_terminal(near) and wider.reward(near, a, near).item() == -500.0
+    assert not wider.is_terminal(state(-0.975 + tf.ROBOT_RADIUS + 0.04, 0.85, math.pi, box1=box1))
+    on_asset = state(*ASSET_LOCATIONS[0], 0.0, box1=box1)  # box 1 moved onto the asset: reaching counts first
+    assert overlaps_obstacle(on_asset[:, 0], on_asset[:, 1], on_asset, 0.03)
+    assert wider.is_success(on_asset) and wider.reward(near, a, on_asset).item() == 100.0
+    with pytest.raises(ValueError, match="no field colision_margin; its fields: .*collision_margin"):
+        problem.task_with({"colision_margin": 0.03})
+    with pytest.raises(TypeError, match="collision_margin must be float, got 'wide'"):
+        problem.task_with({"collision_margin": "wide"})
+    with pytest.raises(ValueError, match=r"collision_margin must be in \[0, 0.25\)"):
+        problem.task_with({"collision_margin": -0.01})
+
+
 def test_bad_input_errors(problem):
     wm, task = problem.simulator, problem.task
     good, actions = problem.sample_start_states(3, generator=torch.Generator().manual_seed(0)), torch.zeros(3).long()

@@ -15,6 +15,7 @@ split).
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -23,6 +24,7 @@ from typing import Any
 import torch
 
 from voila.belief import ParticleBelief
+from voila.options import check_kinds
 from voila.pomdp import Task, WorldModel
 
 STATE_KINDS = ("continuous", "angle", "static", "parameter", "categorical")
@@ -167,6 +169,20 @@ class Problem:
     @property
     def state_kinds(self) -> tuple[str, ...]:
         return self.spec.state_kinds
+
+    def task_with(self, options: Mapping[str, Any]) -> Task:
+        """The task with the fields ``options`` replaced (a planner's own view of it, e.g. a
+        collision margin); unknown fields, or values of the wrong kind, raise
+        errors naming the known fields."""
+        if not options:
+            return self.task
+        known = [f.name for f in dataclasses.fields(self.task)]
+        unknown = sorted(set(options) - set(known))
+        if unknown:
+            raise ValueError(f"{self.name}'s task ({type(self.task).__name__}) has no field {', '.join(unknown)}; "
+                             f"its fields: {', '.join(known)}")
+        check_kinds(self.task, dict(options))
+        return dataclasses.replace(self.task, **options)
 
     def initial_belief(
         self, n: int, generator: torch.Generator | None = None, device: torch.device | str | None = None

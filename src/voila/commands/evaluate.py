@@ -3,7 +3,7 @@
 from voila.belief import FilterConfig
 from voila.experiments.evaluate import PLANNER_NAMES, EvaluationConfig, evaluate, markdown_table
 from voila.commands.ray_options import add_ray_option, episode_runner
-from voila.options import config_from_args, option_names, parse_options
+from voila.options import config_from_args, option_names, parse_options, parse_pairs
 from voila.planning import PLANNER_CONFIGS, parse_planner_options
 from voila.problems import make
 
@@ -35,6 +35,9 @@ def add_evaluation_options(parser, defaults: EvaluationConfig) -> None:
                         help="a field of the planner's config (VOPPConfig, GreedyConfig), e.g. leaf_estimate=min; repeatable")
     parser.add_argument("--filter-option", action="append", default=[], metavar="KEY=VALUE",
                         help="a field of the SIR filter's FilterConfig, e.g. roughening=0.1; repeatable")
+    parser.add_argument("--planning-task-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="a field of the task as the planner sees it (the episode's rewards keep the task's "
+                             "own), e.g. collision_margin=0.03 on target-finding; repeatable")
     parser.add_argument("--no-observe-start", dest="observe_start", action="store_false",
                         help="plan the first step from b_0 alone, without the reset's observation o_0")
     parser.add_argument("--split", default=None, help="the problem's split to run in (default: its first evaluation split)")
@@ -72,6 +75,7 @@ def config_from(args) -> EvaluationConfig:
         EvaluationConfig, args,
         planner_options=planner_options_of(args),
         filter_options=tuple(parse_options(FilterConfig, args.filter_option, "--filter-option", ("lam",)).items()),
+        planning_task_options=tuple(parse_pairs(args.planning_task_option, "--planning-task-option").items()),
     )
 
 

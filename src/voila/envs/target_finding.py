@@ -152,10 +152,10 @@ def reaches_asset(x: torch.Tensor, y: torch.Tensor, states: torch.Tensor) -> tor
     return dx * dx + dy * dy <= REACH_RADIUS**2
 
 
-def overlaps_obstacle(x: torch.Tensor, y: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
-    """Whether the robot's disc at (x, y) ``[B]`` overlaps a wall, the pillar, the bench or a box
-    of ``states`` (strictly: touching is no collision): ``-> [B]`` bool."""
-    r = ROBOT_RADIUS
+def overlaps_obstacle(x: torch.Tensor, y: torch.Tensor, states: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
+    """Whether the robot's disc at (x, y) ``[B]``, its radius grown by ``margin`` (m), overlaps a
+    wall, the pillar, the bench or a box of ``states`` (strictly: touching is no collision): ``-> [B]`` bool."""
+    r = ROBOT_RADIUS + margin
     hit = (x < ROOM_X[0] + r) | (x > ROOM_X[1] - r) | (y < ROOM_Y[0] + r) | (y > ROOM_Y[1] - r)
     for cx, cy, hx, hy in obstacles(states):
         dx = ((x - cx).abs() - hx).clamp(min=0)
@@ -351,10 +351,15 @@ class TargetFindingTask(Task):
 
     goal_reward: float = GOAL_REWARD  # on reaching the asset (terminal, a success)
     collision_reward: float = COLLISION_REWARD  # on a collision (terminal)
+    collision_margin: float = 0.0  # m added to the robot's radius in the collision test of s' (a planner's own view: --planning-task-option; README)
     step_reward: float = STEP_REWARD  # on every non-terminal step
     discount: float = DISCOUNT  # gamma
     max_steps: int = MAX_STEPS  # episode length limit
     num_actions: int = NUM_ACTIONS
+
+    def __post_init__(self):
+        if not 0 <= self.collision_margin < ROBOT_RADIUS:
+            raise ValueError(f"collision_margin must be in [0, {ROBOT_RADIUS}) m, got {self.collision_margin}")
 
     def sample_initial_states(
         self, n: int, generator: torch.Generator | None = None, device: torch.device | str | None = None
@@ -367,7 +372,7 @@ class TargetFindingTask(Task):
         _check_task_states(next_states, "next_states")
         x, y = next_states[:, 0], next_states[:, 1]
         reached = reaches_asset(x, y, next_states)
-        return reached, ~reached & overlaps_obstacle(x, y, next_states)
+        return reached, ~reached & overlaps_obstacle(x, y, next_states, self.collision_margin)
 
     def is_terminal(self, next_states: torch.Tensor) -> torch.Tensor:
         """Reached the asset or collided: ``[B, S] -> [B]`` bool."""

@@ -36,7 +36,7 @@ from voila.baselines import AGENTS, episode_runner
 from voila.belief import FilterConfig
 from voila.learning.io import CorruptFileError, read_json, sha256_file, write_text
 from voila.planning import PLANNERS, make_planner
-from voila.pomdp import WorldModel
+from voila.pomdp import Task, WorldModel
 from voila.problems import Problem
 
 # every name `voila evaluate --planner` takes: belief planners, then agents acting on observations
@@ -62,6 +62,7 @@ class EvaluationConfig:
     workers: int = 1  # planner processes (VOPP's root parallelisation, VOPPConfig.num_workers)
     planner_options: tuple[tuple[str, object], ...] = ()  # planner config fields over the problem's defaults, (key, value) pairs
     filter_options: tuple[tuple[str, object], ...] = ()  # FilterConfig fields over the problem's defaults, (key, value) pairs
+    planning_task_options: tuple[tuple[str, object], ...] = ()  # task fields the planner sees otherwise, (key, value) pairs (the episode's rewards keep the task's own)
     observe_start: bool = True  # update b_0 by o_0 (the reset's reading) before the first plan
 
 
@@ -155,6 +156,12 @@ def likelihood_temperature(problem: Problem, config: EvaluationConfig) -> float:
     if config.lam is not None:
         return config.lam
     return 1.0 if config.model == "true" else problem.spec.learned_lam
+
+
+def planning_task(problem: Problem, config: EvaluationConfig) -> Task:
+    """The task the planner plans with: the problem's, with the run's ``planning_task_options``;
+    the episode's rewards and its end always come from the problem's own task."""
+    return problem.task_with(dict(config.planning_task_options))
 
 
 def filter_config(problem: Problem, config: EvaluationConfig) -> FilterConfig:
@@ -286,12 +293,13 @@ class EpisodeRunner:
         self._options = planner_config_options(problem, config)
         self._filter = filter_config(problem, config)
         self._lam = likelihood_temperature(problem, config)  # the filter's lambda, for the planner's branches too
+        self._task = None if self._run_agent is not None else planning_task(problem, config)
 
     def __call__(self, seed: int) -> dict:
         problem, config, world_model = self.source.problem, self.source.config, self.source.world_model
         if self._run_agent is not None:
             return {"seed": seed, **self._run_agent(seed).totals()}
-        planner = make_planner(config.planner, problem.task, world_model, seed=seed, lam=self._lam,
+        planner = make_planner(config.planner, self._task, world_model, seed=seed, lam=self._lam,
                                workers=config.workers, options=self._options)
         generator = torch.Generator(config.device).manual_seed(seed + 2)
         belief = problem.initial_belief(config.num_particles, generator=generator, device=config.device)
@@ -323,6 +331,8 @@ class Evaluation:
             raise ValueError(f"the particle count applies to VOiLA's belief, not to the {config.planner!r} agent "
                              "(VTS's own filter: the planner option num_particles, e.g. "
                              "--planner-option num_particles=100)")
+        if agent and config.planning_task_options:
+            raise ValueError(f"planning task options apply to VOiLA's planners, not to the {config.planner!r} agent")
         if agent:
             # a missing agent, one of another problem, or a bad option fails here
             episode_runner(problem, config.planner, config.model, config.planning_time_s, dict(config.planner_options))
@@ -331,12 +341,14 @@ class Evaluation:
         self.problem, self.config, self.json_path = problem, config, json_path
         self.source = EpisodeSource(problem, config, None if agent else world_model)
         header = {"problem": problem.name, "split": problem.split,
-                  **{k: v for k, v in asdict(config).items() if k not in RUN_KEYS},
+                  **{k: v for k, v in asdict(config).items() if k not in RUN_KEYS + ("planning_task_options",)},
                   "model_fingerprint": model_fingerprint(config.model)}
         if not agent:
-            probe = make_planner(config.planner, problem.task, world_model, seed=config.seed, lam=config.lam,
-                                 workers=config.workers, options=planner_config_options(problem, config))
+            probe = make_planner(config.planner, planning_task(problem, config), world_model, seed=config.seed,
+                                 lam=config.lam, workers=config.workers, options=planner_config_options(problem, config))
             header["planner_options"] = planner_options(probe)
+            if config.planning_task_options:  # logs of runs planning with the task's own lack the key
+                header["planning_task"] = dict(config.planning_task_options)
             filter_config(problem, config)  # a filter option of the wrong kind or range fails before the log opens
         self.header = json.loads(json.dumps(header))  # as the log holds it (tuples become lists)
         self.log = EpisodeLog(str(json_path) + ".episodes.jsonl", self.header) if json_path is not None else None

@@ -28,7 +28,8 @@ import torch
 
 from voila.agent import run_episode
 from voila.experiments.evaluate import (
-    Evaluation, EvaluationConfig, filter_config, likelihood_temperature, planner_config_options, run_evaluations)
+    Evaluation, EvaluationConfig, filter_config, likelihood_temperature, planner_config_options, planning_task,
+    run_evaluations)
 from voila.experiments.plots import plot_belief_evolution, plot_learning_curves, plot_observation_strip
 from voila.learning.io import write_text
 from voila.planning import make_planner
@@ -129,7 +130,7 @@ def belief_figure(cfg: ExperimentConfig, problem, model: str, world_model, path:
     on ``problem`` again, its particles recorded, drawn as a belief-evolution figure at ``path``."""
     figure_config = EvaluationConfig(planner=cfg.planner, model=model, lam=cfg.lam, planner_options=cfg.planner_options,
                                      filter_options=cfg.filter_options)
-    planner = make_planner(cfg.planner, problem.task, world_model, seed=cfg.seed,
+    planner = make_planner(cfg.planner, planning_task(problem, figure_config), world_model, seed=cfg.seed,
                            lam=likelihood_temperature(problem, figure_config), workers=cfg.workers,
                            options=planner_config_options(problem, figure_config))
     belief = problem.initial_belief(cfg.num_particles, generator=torch.Generator(cfg.device).manual_seed(cfg.seed + 2),

@@ -253,10 +253,16 @@ def test_heuristic_is_optimistic_against_a_straight_drive(problem):
             break
     assert task.is_success(s).item()
     assert task.heuristic_value(start).item() >= ret - 1e-9
-    # n actions of 0.62 m: the value of a state 0.45 + 2.5 * 0.62 m away is that of 3 actions
-    distance = 0.45 + 2.5 * tf.HEURISTIC_STEP
-    far = state(-1.65, 0.92 - distance, math.pi / 2)
-    assert task.heuristic_value(far).item() == pytest.approx(-1 - 0.99 + 0.99**2 * 100)
+    # n = distance in actions of 0.62 m, not rounded up: 0.45 + 2.5 * 0.62 m away, 2.5 actions;
+    # within one action of reaching, the goal reward itself
+    def value_at(distance):
+        return task.heuristic_value(state(-1.65, 0.92 - distance, math.pi / 2)).item()
+
+    assert value_at(0.45 + 2.5 * tf.HEURISTIC_STEP) == pytest.approx(-(1 - 0.99**1.5) / 0.01 + 0.99**1.5 * 100)
+    assert value_at(0.45 + 0.5 * tf.HEURISTIC_STEP) == pytest.approx(100.0)
+    # every move towards the asset beyond one action is worth something (no plateaus to turn on)
+    values = [value_at(0.45 + tf.HEURISTIC_STEP + d) for d in (0.0, 0.05, 0.1, 0.3, 0.62, 0.65)]
+    assert all(a > b for a, b in zip(values, values[1:])), values
 
 
 def test_reality_split_runs_in_the_gymnasium_env():

@@ -396,14 +396,17 @@ class TargetFindingTask(Task):
     def heuristic_value(self, states: torch.Tensor) -> torch.Tensor:
         """An optimistic value of a known state, obstacles and turns ignored: ``[B, S] -> [B]``.
 
-        n = the fewest actions that can bring the centre within 0.45 m of the asset at
-        HEURISTIC_STEP = 0.62 m per action (the fastest command, 0.25 m/s for 2 s, with its speed
-        error three standard deviations high; only that tail moves farther), at least 1; value =
-        n - 1 step rewards, then the goal reward, discounted. Terminal states are worth 0.
+        n = the distance the centre must cover to come within 0.45 m of the asset, in actions of
+        HEURISTIC_STEP = 0.62 m (the fastest command, 0.25 m/s for 2 s, with its speed error three
+        standard deviations high; only that tail moves farther), at least 1; value = n - 1 step
+        rewards, then the goal reward, discounted. n is not rounded up to whole actions (that
+        bounds the value too, a little more loosely): every move towards the asset is worth
+        something, where whole actions leave plateaus 0.62 m wide on which turning in place scores
+        as well as driving. Terminal states are worth 0.
         """
         reached, collided = self.outcome(states)
         distance = torch.hypot(states[:, 0] - states[:, 6], states[:, 1] - states[:, 7])
-        n = torch.ceil((distance - REACH_RADIUS).clamp(min=0) / HEURISTIC_STEP).clamp(min=1)
+        n = ((distance - REACH_RADIUS) / HEURISTIC_STEP).clamp(min=1)
         g = self.discount
         discounted = g ** (n - 1)
         value = self.step_reward * (1 - discounted) / (1 - g) + discounted * self.goal_reward

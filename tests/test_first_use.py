@@ -1,12 +1,15 @@
 """First use, as a new user meets it: every row of the first-use report and the bad inputs handled
-before it, through the real command (``python -m voila.cli`` in a subprocess). A bad input ends
+before it, through the command's ``main`` in this process (the real command, ``python -m
+voila.cli`` in a subprocess, where the entry point or a signal matters). A bad input ends
 with exit status 2, one line naming the flag or the file and what to do, no traceback, and
 nothing of the user's is lost; Ctrl-C ends with 130 and the command that resumes."""
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
+import io
 import json
 import os
 import re
@@ -16,7 +19,6 @@ import signal
 import subprocess
 import sys
 import threading
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -37,8 +39,19 @@ QUICK = ["--planner", "greedy", "--episodes", "2", "--planning-time", "0.01", "-
 
 
 def voila_cli(*args, timeout: float = 120) -> subprocess.CompletedProcess:
+    """The real command, ``python -m voila.cli ARGS``, in a subprocess."""
     return subprocess.run([sys.executable, "-m", "voila.cli", *map(str, args)], capture_output=True, text=True,
                           env=ENV, timeout=timeout)
+
+
+def voila_main(*args) -> subprocess.CompletedProcess:
+    """``voila ARGS`` in this process, through :func:`voila.cli.main` (what the console script and
+    ``python -m voila.cli`` call) with its output captured: the command without the 2 s start-up
+    of a fresh interpreter. An exception ``main`` lets through fails the test."""
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        code = main([str(arg) for arg in args])
+    return subprocess.CompletedProcess(["voila", *map(str, args)], code, stdout.getvalue(), stderr.getvalue())
 
 
 def refused(run: subprocess.CompletedProcess, *named: str) -> str:
@@ -143,13 +156,19 @@ CASES = sorted(bad_arguments(Path("ROOT")))
 
 @pytest.fixture(scope="module")
 def refusals(workspace):
-    """Every case of :func:`bad_arguments`, run three at a time: name -> (completed run, what to name)."""
+    """Every case of :func:`bad_arguments`, run in this process: name -> (completed run, what to name)."""
     (workspace / "a_dir").mkdir()
     (workspace / "a_file").write_text("mine")
     cases = bad_arguments(workspace)
-    with ThreadPoolExecutor(3) as pool:
-        runs = dict(zip(cases, pool.map(lambda args: voila_cli(*args), (args for args, _ in cases.values()))))
-    return {name: (runs[name], named) for name, (_, named) in cases.items()}
+    return {name: (voila_main(*args), named) for name, (args, named) in cases.items()}
+
+
+def test_the_real_command_refuses_a_bad_argument_alike(workspace):
+    """The entry point a user runs: exit status 2, one line, no traceback, as :func:`voila_main` sees it."""
+    for case in ("unknown problem", "missing dataset"):
+        args, named = bad_arguments(workspace)[case]
+        stderr = refused(voila_cli(*args), *named)
+        assert len(stderr.strip().splitlines()) == 1
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -184,7 +203,7 @@ def test_a_zeroed_weight_file_is_named_with_the_command_that_retrains_it(tmp_pat
     data = bytearray(weights.read_bytes())
     data[300_000:500_000] = bytes(200_000)  # 200 KB of zeros: still a readable safetensors file
     weights.write_bytes(bytes(data))
-    run = voila_cli("evaluate", "floor-positioning", "--model", model, *QUICK)
+    run = voila_main("evaluate", "floor-positioning", "--model", model, *QUICK)
     stderr = refused(run, "transition_distilled.safetensors is damaged", "voila train floor-positioning",
                      f"--out {model}")
     assert "%|" not in stderr  # refused before planning
@@ -197,7 +216,7 @@ def test_a_damaged_dataset_is_named_with_the_command_that_recollects_it(workspac
     data = bytearray(path.read_bytes())
     data[len(data) // 3:len(data) // 3 + 1000] = bytes(1000)  # zeros among the states
     path.write_bytes(bytes(data))
-    run = voila_cli("train", "floor-positioning", "--data", tmp_path / "d", "--out", tmp_path / "m",
+    run = voila_main("train", "floor-positioning", "--data", tmp_path / "d", "--out", tmp_path / "m",
                     "--override", json.dumps(TINY))
     refused(run, "dataset.safetensors is damaged",
             f"voila collect floor-positioning --transitions 2000 --seed 2 --split default --envs 50")
@@ -215,14 +234,14 @@ def untimed(episode: dict) -> dict:
 def test_episode_logs_survive_a_torn_line_and_changes_of_the_episode_count(tmp_path):
     summary = tmp_path / "eval.json"
     log = tmp_path / "eval.json.episodes.jsonl"
-    assert voila_cli("evaluate", "floor-positioning", *QUICK, "--json", summary).returncode == 0
+    assert voila_main("evaluate", "floor-positioning", *QUICK, "--json", summary).returncode == 0
     first = _episodes(log)
     assert [e["seed"] for e in first] == [0, 1]
 
     # a crash mid-write: the last line cut short; the rerun drops it (one line says so) and reruns that episode
     text = log.read_text()
     log.write_text(text[: len(text) - 40])
-    run = voila_cli("evaluate", "floor-positioning", *QUICK, "--json", summary)
+    run = voila_main("evaluate", "floor-positioning", *QUICK, "--json", summary)
     assert run.returncode == 0 and "Traceback" not in run.stderr
     assert len([line for line in run.stderr.splitlines() if "dropped its last line" in line]) == 1
     assert str(log) in run.stderr
@@ -230,21 +249,21 @@ def test_episode_logs_survive_a_torn_line_and_changes_of_the_episode_count(tmp_p
 
     # more episodes extend the run, fewer summarise fewer; finished ones are never thrown away
     before = _episodes(log)
-    extend = voila_cli("evaluate", "floor-positioning", *QUICK[:2], "--episodes", "3", *QUICK[4:], "--json", summary)
+    extend = voila_main("evaluate", "floor-positioning", *QUICK[:2], "--episodes", "3", *QUICK[4:], "--json", summary)
     assert extend.returncode == 0 and "2 of the 3 episodes logged already" in extend.stderr
     assert _episodes(log)[:2] == before and json.loads(summary.read_text())["episodes"] == 3
-    fewer = voila_cli("evaluate", "floor-positioning", *QUICK[:2], "--episodes", "1", *QUICK[4:], "--json", summary)
+    fewer = voila_main("evaluate", "floor-positioning", *QUICK[:2], "--episodes", "1", *QUICK[4:], "--json", summary)
     assert fewer.returncode == 0 and json.loads(summary.read_text())["episodes"] == 1
     assert len(_episodes(log)) == 3
 
     # another configuration: refused, naming the log and what differs; the log is kept as it was
     kept = log.read_text()
-    refused(voila_cli("evaluate", "floor-positioning", *QUICK, "--lam", "2", "--json", summary), str(log), "lam")
+    refused(voila_main("evaluate", "floor-positioning", *QUICK, "--lam", "2", "--json", summary), str(log), "lam")
     # damage other than a torn last line: refused, naming the file and what to do
     lines = kept.splitlines()
     log.write_text("\n".join([lines[0], lines[1][:20], *lines[2:]]) + "\n")
     damaged = log.read_text()
-    refused(voila_cli("evaluate", "floor-positioning", *QUICK, "--json", summary), str(log), "line 2", "move it away")
+    refused(voila_main("evaluate", "floor-positioning", *QUICK, "--json", summary), str(log), "line 2", "move it away")
     assert log.read_text() == damaged
 
 
@@ -256,8 +275,8 @@ def test_a_retrained_identical_model_reuses_the_log_and_another_one_is_refused(w
     summary = tmp_path / "eval.json"
     args = ["--planner", "greedy", "--episodes", "1", "--planning-time", "0.01", "--particles", "100", "--threads", "1",
             "--json", summary]
-    assert voila_cli("evaluate", "floor-positioning", "--model", a, *args).returncode == 0
-    again = voila_cli("evaluate", "floor-positioning", "--model", b, *args)
+    assert voila_main("evaluate", "floor-positioning", "--model", a, *args).returncode == 0
+    again = voila_main("evaluate", "floor-positioning", "--model", b, *args)
     assert again.returncode == 0 and "1 of the 1 episodes logged already" in again.stderr
     other = tmp_path / "other"
     shutil.copytree(a, other)
@@ -268,7 +287,7 @@ def test_a_retrained_identical_model_reuses_the_log_and_another_one_is_refused(w
     tensors[name] = tensors[name] + 1e-3
     digest = write_tensors(other / "likelihood.safetensors", tensors, meta)
     write_json(other / "likelihood.json", {**read_json(other / "likelihood.json"), "sha256": digest})
-    refused(voila_cli("evaluate", "floor-positioning", "--model", other, *args), "model_fingerprint")
+    refused(voila_main("evaluate", "floor-positioning", "--model", other, *args), "model_fingerprint")
 
 
 def test_ctrl_c_during_training_says_what_was_saved_and_how_to_resume(workspace, tmp_path):
@@ -381,4 +400,4 @@ def test_the_demo_code_carries_no_durations():
     duration = re.compile(r"\b\d+(\.\d+)?\s*(s|sec|seconds?|min|minutes?|h|hours?)\b")
     docstrings = [demo.__doc__] + [f.__doc__ or "" for _, f in inspect.getmembers(demo, inspect.isfunction)]
     assert not [d for d in docstrings if duration.search(d)]
-    assert not duration.search(voila_cli("demo", "--help").stdout)
+    assert not duration.search(voila_main("demo", "--help").stdout)

@@ -177,6 +177,13 @@ class Task(abc.ABC):
         return self.is_terminal(next_states)
 
 
+def goal_return(n: torch.Tensor, step_reward: float, goal_reward: float, discount: float) -> torch.Tensor:
+    """The discounted return of n - 1 step rewards, then the goal reward on the n-th step:
+    ``[B] -> [B]``; n >= 1, whole or fractional (a heuristic's distance in actions)."""
+    discounted = discount ** (n - 1)
+    return step_reward * (1 - discounted) / (1 - discount) + discounted * goal_reward
+
+
 def default_device(generator: torch.Generator | None, device: torch.device | str | None) -> torch.device:
     """The device to create new tensors on: ``device`` if given, else the generator's, else CPU."""
     if device is not None:

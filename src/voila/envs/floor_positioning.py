@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 
 from voila.ops import select
-from voila.pomdp import Task, WorldModel, check_actions, check_observations, check_states, default_device
+from voila.pomdp import Task, WorldModel, check_actions, check_observations, check_states, default_device, goal_return
 
 ARENA_WIDTH = 2.0
 ARENA_HEIGHT = 1.0
@@ -261,9 +261,7 @@ class FloorPositioningTask(Task):
         corner = ((a + b) - torch.sqrt((2 * r**2 - (a - b) ** 2).clamp(min=0))) / 2
         h = select(a - r >= b, a - r, corner)
         n = torch.ceil(h / STEP - 1e-6).clamp(min=1)
-        g = self.discount
-        discounted_n_minus_1 = g ** (n - 1)
-        value = self.step_reward * (1 - discounted_n_minus_1) / (1 - g) + discounted_n_minus_1 * self.goal_reward
+        value = goal_return(n, self.step_reward, self.goal_reward, self.discount)
         return select(terminal, torch.zeros_like(value), value)
 
 

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from voila.ops import select
-from voila.pomdp import Task, WorldModel, check_actions, check_observations, check_states, default_device
+from voila.pomdp import Task, WorldModel, check_actions, check_observations, check_states, default_device, goal_return
 
 # --- World (metres) ---
 ARENA_HALF_SIZE = 10.0  # the arena is [-10, 10] x [-10, 10], bounded by walls
@@ -517,8 +517,7 @@ class LeggedNavigationTask(Task):
         at least 1); value = n - 1 step rewards, then the goal reward, discounted.
         """
         n = torch.ceil(route_length(states) / (HEURISTIC_SPEED * ACTION_DURATION)).clamp(min=1)
-        g_n_minus_1 = self.discount ** (n - 1)
-        value = self.step_reward * (1 - g_n_minus_1) / (1 - self.discount) + g_n_minus_1 * self.goal_reward
+        value = goal_return(n, self.step_reward, self.goal_reward, self.discount)
         return select(self.is_terminal(states), torch.zeros_like(value), value)
 
 

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import torch
 
 from voila.ops import select
-from voila.pomdp import Task, WorldModel, check_actions, check_observations, check_states, default_device
+from voila.pomdp import Task, WorldModel, check_actions, check_observations, check_states, default_device, goal_return
 
 # Room and obstacles (metres). Rectangles are axis-aligned: (centre x, centre y, half width, half height).
 ROOM_X = (-2.45, 2.45)
@@ -407,9 +407,7 @@ class TargetFindingTask(Task):
         reached, collided = self.outcome(states)
         distance = torch.hypot(states[:, 0] - states[:, 6], states[:, 1] - states[:, 7])
         n = ((distance - REACH_RADIUS) / HEURISTIC_STEP).clamp(min=1)
-        g = self.discount
-        discounted = g ** (n - 1)
-        value = self.step_reward * (1 - discounted) / (1 - g) + discounted * self.goal_reward
+        value = goal_return(n, self.step_reward, self.goal_reward, self.discount)
         return select(reached | collided, torch.zeros_like(value), value)
 
 

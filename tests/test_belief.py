@@ -332,3 +332,58 @@ def test_liu_west_move_spreads_angles_by_their_circular_sd():
     assert float(off.max()) < 0.35 and float(off.max()) > float(wrap_angle(theta - math.pi).abs().max()) - 0.1
     assert bool(((moved >= -math.pi) & (moved < math.pi)).all())
     assert 0.9 < float(wrap_angle(moved - math.pi).std() / wrap_angle(theta - math.pi).std()) < 1.25
+
+
+class FlagSensorWorld(voila.WorldModel):
+    """One static 0/1 flag that nothing moves, read with N(0, 0.5^2) noise."""
+
+    state_dim, obs_shape, num_actions = 1, (1,), 1
+
+    def sample_next_states(self, states, actions, generator=None):
+        return states.clone()
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return next_states + 0.5 * torch.randn(next_states.shape, generator=generator, dtype=next_states.dtype)
+
+    def log_likelihood(self, next_states, actions, observations):
+        return -0.5 * (((observations - next_states) / 0.5) ** 2).sum(dim=1)
+
+
+@pytest.mark.parametrize("static_floor", [0.0, 0.02])
+def test_a_static_floor_brings_back_a_hypothesis_every_particle_lost(static_floor):
+    """Every particle holds flag 0, the truth is 1, b_0 holds either: without the floor no reading
+    can bring 1 back (its weight stays 0); with 2% of the particles redrawn from b_0 after each
+    resampling, 20 readings put more than 90% of the weight on 1. A floor of 0 leaves the update
+    draw for draw as it was."""
+    world, g = FlagSensorWorld(), torch.Generator().manual_seed(0)
+    prior = (torch.rand(1000, 1, generator=g) < 0.5).double()
+    belief = ParticleBelief(torch.zeros(1000, 1, dtype=torch.float64), state_kinds=("static",), prior=prior)
+    config = FilterConfig(static_floor=static_floor, resample_threshold=1.0)  # resample every step
+    plain = FilterConfig(resample_threshold=1.0)
+    for _ in range(20):
+        o = world.sample_observations(torch.ones(1, 1, dtype=torch.float64), None, generator=g)[0]
+        state = g.get_state()
+        updated = belief.update(world, 0, o, config, generator=g)
+        if static_floor == 0:
+            g_plain = torch.Generator().manual_seed(0)
+            g_plain.set_state(state)
+            assert torch.equal(updated.particles, belief.update(world, 0, o, plain, generator=g_plain).particles)
+        belief = updated
+        assert set(belief.particles[:, 0].tolist()) <= {0.0, 1.0} and belief.prior is prior
+    on_truth = float(belief.weights[belief.particles[:, 0] > 0.5].sum())
+    assert on_truth == 0.0 if static_floor == 0 else on_truth > 0.9
+
+
+def test_a_belief_refuses_a_prior_of_another_shape():
+    with pytest.raises(ValueError, match=r"prior must be b_0's draws of shape \[M, 2\], got \[5, 3\]"):
+        ParticleBelief(torch.zeros(4, 2), prior=torch.zeros(5, 3))
+    with pytest.raises(ValueError, match="static_floor must be in"):
+        FilterConfig(static_floor=1.0)
+
+
+def test_the_initial_belief_keeps_its_draws_as_the_prior(problem):
+    belief = problem.initial_belief(100, generator=torch.Generator().manual_seed(0))
+    assert belief.prior is belief.particles
+    moved = belief.update(problem.true_model, 0, problem.true_model.sample_observations(
+        belief.particles[:1], torch.tensor([0]), generator=torch.Generator().manual_seed(1))[0])
+    assert moved.prior is belief.prior and moved.to("cpu").prior.shape == (100, 2)

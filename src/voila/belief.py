@@ -66,6 +66,7 @@ class FilterConfig:
     parameter_jitter: float = 0.0  # sd added to "parameter" dimensions after resampling, in their units
     max_stages: int = 0  # progressive correction: at most this many tempered stages where the full likelihood would collapse the ESS (0: plain SIR)
     stage_bandwidth: float = 0.3  # h of the Liu-West move after each stage: noise sd h x the weighted sd, in (0, 1)
+    static_floor: float = 0.0  # share of particles whose "static" dimensions are redrawn from the belief's prior after each resampling, in [0, 1): no hypothesis of b_0 is lost for good
 
     def __post_init__(self):
         check_kinds(self)
@@ -73,6 +74,8 @@ class FilterConfig:
             raise ValueError(f"max_stages must be >= 0 (0: plain SIR), got {self.max_stages}")
         if not 0 < self.stage_bandwidth < 1:
             raise ValueError(f"stage_bandwidth must be in (0, 1), got {self.stage_bandwidth}")
+        if not 0 <= self.static_floor < 1:
+            raise ValueError(f"static_floor must be in [0, 1) (a share of the particles), got {self.static_floor}")
 
 
 class ParticleBelief:
@@ -81,10 +84,12 @@ class ParticleBelief:
     ``info`` holds what the last update did: ``ess`` (before resampling), ``resampled``,
     ``recovered``, ``max_log_likelihood``. ``state_kinds`` (one of ``voila.problems.STATE_KINDS``
     per dimension, default all ``continuous``) says which dimensions the roughening jitters.
+    ``prior [M, S]``: draws of b_0 (``Problem.initial_belief`` keeps its particles), whose
+    ``static`` values ``FilterConfig.static_floor`` redraws from; carried through every update.
     """
 
     def __init__(self, particles: torch.Tensor, log_weights: torch.Tensor | None = None, info: dict | None = None,
-                 state_kinds: tuple[str, ...] | None = None):
+                 state_kinds: tuple[str, ...] | None = None, prior: torch.Tensor | None = None):
         if not isinstance(particles, torch.Tensor) or particles.ndim != 2:
             shape = list(particles.shape) if isinstance(particles, torch.Tensor) else type(particles).__name__
             raise ValueError(f"particles must be a float tensor of shape [N, S], got {shape}")
@@ -109,10 +114,13 @@ class ParticleBelief:
             log_weights = log_weights - total
         if state_kinds is not None and len(state_kinds) != particles.shape[1]:
             raise ValueError(f"state_kinds has {len(state_kinds)} entries for {particles.shape[1]} state dimensions")
+        if prior is not None and (prior.ndim != 2 or prior.shape[1] != particles.shape[1] or prior.shape[0] == 0):
+            raise ValueError(f"prior must be b_0's draws of shape [M, {particles.shape[1]}], got {list(prior.shape)}")
         self.particles = particles
         self.log_weights = log_weights
         self.info = dict(info or {})
         self.state_kinds = tuple(state_kinds) if state_kinds is not None else None
+        self.prior = prior
 
     @property
     def num_particles(self) -> int:
@@ -150,7 +158,8 @@ class ParticleBelief:
         return self.particles[systematic_resample(self.log_weights, n, generator)]
 
     def to(self, device: torch.device | str) -> ParticleBelief:
-        return ParticleBelief(self.particles.to(device), self.log_weights.to(device), self.info, self.state_kinds)
+        prior = None if self.prior is None else self.prior.to(device)
+        return ParticleBelief(self.particles.to(device), self.log_weights.to(device), self.info, self.state_kinds, prior)
 
     def update(
         self,
@@ -225,9 +234,26 @@ class ParticleBelief:
             if resampled:
                 predicted = self._move(predicted, log_weights, config, generator)
                 log_weights = torch.full_like(log_weights, -math.log(n))
+        if resampled:
+            predicted = self._floored(predicted, config, generator)
         info = {"ess": ess, "resampled": resampled, "recovered": recovered, "max_log_likelihood": max_log_likelihood,
                 "stages": stages}
-        return ParticleBelief(predicted, log_weights, info, self.state_kinds)
+        return ParticleBelief(predicted, log_weights, info, self.state_kinds, self.prior)
+
+    def _floored(self, particles, config, generator) -> torch.Tensor:
+        """``particles [N, S]`` (equally weighted) with the ``static`` dimensions of a random
+        ``static_floor`` share of them set to those of random rows of the prior: ``-> [N, S]``."""
+        static = [j for j, kind in enumerate(self.state_kinds or ()) if kind == "static"]
+        count = round(config.static_floor * particles.shape[0])
+        if count == 0 or not static or self.prior is None:
+            return particles
+        device = particles.device
+        chosen = torch.randperm(particles.shape[0], generator=generator, device=device)[:count]
+        rows = torch.randint(self.prior.shape[0], (count,), generator=generator, device=device)
+        columns = torch.tensor(static, device=device)
+        particles = particles.clone()
+        particles[chosen[:, None], columns] = self.prior.to(device, particles.dtype)[rows[:, None], columns]
+        return particles
 
     def _move(self, particles, log_weights, config, generator) -> torch.Tensor:
         """Resample ``particles [N, S]`` by ``log_weights [N]``, then roughen: ``-> [N, S]``."""

@@ -191,7 +191,7 @@ class Problem:
         if n < 1:
             raise ValueError(f"the initial belief needs at least one particle, got n={n}")
         states = self.task.sample_initial_states(n, generator=generator, device=device)
-        return ParticleBelief(states, state_kinds=self.state_kinds)
+        return ParticleBelief(states, state_kinds=self.state_kinds, prior=states)
 
     def sample_start_states(
         self, n: int, generator: torch.Generator | None = None, device: torch.device | str | None = None

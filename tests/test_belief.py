@@ -377,6 +377,8 @@ def test_a_static_floor_brings_back_a_hypothesis_every_particle_lost(static_floo
 def test_a_belief_refuses_a_prior_of_another_shape():
     with pytest.raises(ValueError, match=r"prior must be b_0's draws of shape \[M, 2\], got \[5, 3\]"):
         ParticleBelief(torch.zeros(4, 2), prior=torch.zeros(5, 3))
+    with pytest.raises(ValueError, match="prior .* contains NaN or inf"):
+        ParticleBelief(torch.zeros(4, 2), prior=torch.tensor([[0.0, float("nan")]]))
     with pytest.raises(ValueError, match="static_floor must be in"):
         FilterConfig(static_floor=1.0)
 

@@ -116,6 +116,8 @@ class ParticleBelief:
             raise ValueError(f"state_kinds has {len(state_kinds)} entries for {particles.shape[1]} state dimensions")
         if prior is not None and (prior.ndim != 2 or prior.shape[1] != particles.shape[1] or prior.shape[0] == 0):
             raise ValueError(f"prior must be b_0's draws of shape [M, {particles.shape[1]}], got {list(prior.shape)}")
+        if prior is not None and not bool(torch.isfinite(prior).all()):
+            raise ValueError("prior (b_0's draws) contains NaN or inf")
         self.particles = particles
         self.log_weights = log_weights
         self.info = dict(info or {})

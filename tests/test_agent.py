@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import subprocess
 import sys
@@ -79,6 +80,13 @@ def test_evaluate_writes_summary_and_resumes(tmp_path, problem):
     with pytest.raises(ValueError, match="planner_options.num_samples differ"):
         evaluate(problem, config, json_path=path, progress=False)
     assert log.read_text() == other
+    # nor one whose filter ran otherwise: the header holds the filter as it ran (the problem's
+    # defaults under the run's options), so a changed default of the problem is caught too
+    assert json.loads(header)["header"]["filter"]["static_floor"] == 0.0
+    log.write_text("\n".join([header, *episodes]) + "\n")
+    other_problem = dataclasses.replace(problem, spec=dataclasses.replace(problem.spec, filter_options={"static_floor": 0.1}))
+    with pytest.raises(ValueError, match="filter.static_floor differ"):
+        evaluate(other_problem, config, json_path=path, progress=False)
     # episodes are keyed by seed: another seed range runs the seeds the log lacks
     log.write_text("\n".join([header, *episodes]) + "\n")
     calls.clear()

@@ -5,7 +5,7 @@ Episodes are independent and keyed by their seed, so a rerun takes the seeds it 
 log and runs the others: an interrupted run resumes, a larger ``episodes`` extends it, a
 smaller one summarises fewer, and no finished episode is ever dropped. The log's header holds
 everything else that decides an episode (configuration but the seed range, the model's
-fingerprint, the planner's options); a log of another header is an error naming the
+fingerprint, the planner's options, the filter's settings); a log of another header is an error naming the
 difference, never overwritten. A last line torn by a crash mid-write is dropped (one line says
 so); any other damage is an error naming the file. The summary JSON is written only once every
 episode is done.
@@ -349,7 +349,9 @@ class Evaluation:
             header["planner_options"] = planner_options(probe)
             if config.planning_task_options:  # logs of runs planning with the task's own lack the key
                 header["planning_task"] = dict(config.planning_task_options)
-            filter_config(problem, config)  # a filter option of the wrong kind or range fails before the log opens
+            # the filter as it runs (the problem's defaults under the run's options): a log written
+            # before a default changed is not resumed; a wrong kind or range fails before the log opens
+            header["filter"] = asdict(filter_config(problem, config))
         self.header = json.loads(json.dumps(header))  # as the log holds it (tuples become lists)
         self.log = EpisodeLog(str(json_path) + ".episodes.jsonl", self.header) if json_path is not None else None
         self.seeds = range(config.seed, config.seed + config.episodes)

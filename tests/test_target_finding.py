@@ -324,3 +324,42 @@ def test_bad_input_errors(problem):
         TargetFindingWorld(dropout=0.0)
     with pytest.raises(KeyError, match="splits: default, reality, reality-1, reality-2"):
         voila.make("target-finding", split="physical")
+
+
+class StandingStill(voila.WorldModel):
+    """TargetFinding's true lidar model with a robot that does not move (s' = s)."""
+
+    def __init__(self, model):
+        self.model, self.state_dim, self.obs_shape, self.num_actions = model, model.state_dim, model.obs_shape, 6
+
+    def sample_next_states(self, states, actions, generator=None):
+        return states.clone()
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return self.model.sample_observations(next_states, actions, generator=generator)
+
+    def log_likelihood(self, next_states, actions, observations):
+        return self.model.log_likelihood(next_states, actions, observations)
+
+
+@pytest.mark.parametrize("static_floor", [0.002, 0.0])
+def test_a_static_floor_finds_the_asset_every_particle_had_lost(problem, static_floor):
+    """The robot stands behind box 1 facing the asset; every particle of its belief holds the asset
+    behind box 2. With the problem's filter settings and a static floor of 0.002 (10 of 5,000
+    particles take their asset location afresh from b_0 after each resampling) five scans put most
+    of the weight on the right location; without the floor no scan can."""
+    config = voila.FilterConfig(**{**problem.spec.filter_options, "static_floor": static_floor})
+    g = torch.Generator().manual_seed(0)
+    truth = state(-1.65, 0.2, math.pi / 2).float()  # the asset (behind box 1) 0.6 m ahead
+    b0 = problem.initial_belief(5000, generator=g)
+    particles = truth.repeat(5000, 1)
+    particles[:, :2] += 0.02 * torch.randn(5000, 2, generator=g)
+    particles[:, 6:8] = torch.tensor(ASSET_LOCATIONS[1])  # every particle: behind box 2
+    belief = voila.ParticleBelief(particles, state_kinds=problem.state_kinds, prior=b0.prior)
+    world = StandingStill(problem.true_model)
+    for _ in range(5):
+        o = world.sample_observations(truth, torch.zeros(1, dtype=torch.long), generator=g)[0]
+        belief = belief.update(world, 0, o, config, generator=g)
+    behind_box_1 = belief.particles[:, 7] > 0
+    on_truth = float(belief.weights[behind_box_1].sum())
+    assert on_truth > 0.9 if static_floor > 0 else on_truth == 0.0

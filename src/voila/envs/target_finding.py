@@ -504,7 +504,10 @@ def _spec():
         state_kinds=("continuous",) * 6 + ("static",) * 2 + ("parameter",) * 4,
         # 36 bins at 2 cm noise pin the pose and the boxes to centimetres, far inside the spread
         # of 5,000 predicted particles over 12 dimensions: plain SIR leaves one particle, rarely
-        # near the truth; progressive correction climbs to the peak in 5-10 tempered stages
+        # near the truth; progressive correction climbs to the peak in 5-10 tempered stages.
+        # (A static floor on the asset's location, --filter-option static_floor=0.002, rescued the
+        # reality runs whose belief settled on the wrong location but failed more in the training
+        # simulator: README, TargetFinding, so it is not set here)
         filter_options={"parameter_jitter": 0.03, "max_stages": 40},
         # the learned l, fitted on 50K random-walk rows that rarely reach the assets, is surer than
         # it should be there: at lambda 1 the fast model's beliefs at its collisions put the pose and

@@ -330,7 +330,7 @@ class StandingStill(voila.WorldModel):
     """TargetFinding's true lidar model with a robot that does not move (s' = s)."""
 
     def __init__(self, model):
-        self.model, self.state_dim, self.obs_shape, self.num_actions = model, model.state_dim, model.obs_shape, 6
+        self.model, self.state_dim, self.obs_shape, self.num_actions = model, model.state_dim, model.obs_shape, model.num_actions
 
     def sample_next_states(self, states, actions, generator=None):
         return states.clone()

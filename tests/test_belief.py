@@ -335,31 +335,34 @@ def test_liu_west_move_spreads_angles_by_their_circular_sd():
 
 
 class FlagSensorWorld(voila.WorldModel):
-    """One static 0/1 flag that nothing moves, read with N(0, 0.5^2) noise."""
+    """One static 0/1 flag that nothing moves, read with N(0, noise^2) noise."""
 
     state_dim, obs_shape, num_actions = 1, (1,), 1
+
+    def __init__(self, noise: float = 0.5):
+        self.noise = noise
 
     def sample_next_states(self, states, actions, generator=None):
         return states.clone()
 
     def sample_observations(self, next_states, actions, generator=None):
-        return next_states + 0.5 * torch.randn(next_states.shape, generator=generator, dtype=next_states.dtype)
+        return next_states + self.noise * torch.randn(next_states.shape, generator=generator, dtype=next_states.dtype)
 
     def log_likelihood(self, next_states, actions, observations):
-        return -0.5 * (((observations - next_states) / 0.5) ** 2).sum(dim=1)
+        return -0.5 * (((observations - next_states) / self.noise) ** 2).sum(dim=1)
 
 
 @pytest.mark.parametrize("static_floor", [0.0, 0.02])
 def test_a_static_floor_brings_back_a_hypothesis_every_particle_lost(static_floor):
     """Every particle holds flag 0, the truth is 1, b_0 holds either: without the floor no reading
-    can bring 1 back (its weight stays 0); with 2% of the particles redrawn from b_0 after each
+    can bring 1 back (its weight stays 0); with 2% of the particles proposing b_0's flag after each
     resampling, 20 readings put more than 90% of the weight on 1. A floor of 0 leaves the update
     draw for draw as it was."""
     world, g = FlagSensorWorld(), torch.Generator().manual_seed(0)
     prior = (torch.rand(1000, 1, generator=g) < 0.5).double()
     belief = ParticleBelief(torch.zeros(1000, 1, dtype=torch.float64), state_kinds=("static",), prior=prior)
-    config = FilterConfig(static_floor=static_floor, resample_threshold=1.0)  # resample every step
-    plain = FilterConfig(resample_threshold=1.0)
+    config = FilterConfig(static_floor=static_floor, resample_threshold=2.0)  # resample every step
+    plain = FilterConfig(resample_threshold=2.0)
     for _ in range(20):
         o = world.sample_observations(torch.ones(1, 1, dtype=torch.float64), None, generator=g)[0]
         state = g.get_state()
@@ -372,6 +375,27 @@ def test_a_static_floor_brings_back_a_hypothesis_every_particle_lost(static_floo
         assert set(belief.particles[:, 0].tolist()) <= {0.0, 1.0} and belief.prior is prior
     on_truth = float(belief.weights[belief.particles[:, 0] > 0.5].sum())
     assert on_truth == 0.0 if static_floor == 0 else on_truth > 0.9
+
+
+def test_a_static_floor_keeps_off_a_hypothesis_the_reading_rules_out():
+    """Every particle holds the true flag 1 and the sensor (sd 0.1) rules 0 out at every reading:
+    the floor's proposals of 0 (half of b_0) fail their Metropolis test, so after 10 updates no
+    particle holds 0, where redrawing 2% of them unconditionally would leave about 1% there. The
+    proposals that hold 1 are accepted: the floor is no-op on the right hypothesis, not frozen."""
+    world, g = FlagSensorWorld(noise=0.1), torch.Generator().manual_seed(0)
+    prior = (torch.rand(1000, 1, generator=g) < 0.5).double()
+    belief = ParticleBelief(torch.ones(1000, 1, dtype=torch.float64), state_kinds=("static",), prior=prior)
+    config = FilterConfig(static_floor=0.02, resample_threshold=2.0, roughening=0.0)  # resample every step
+    for _ in range(10):
+        o = world.sample_observations(torch.ones(1, 1, dtype=torch.float64), None, generator=g)[0]
+        belief = belief.update(world, 0, o, config, generator=g)
+        assert belief.info["resampled"]
+    assert bool((belief.particles == 1.0).all())
+    # the same belief, read as 0 (the flag it holds is now the ruled-out one): the floor brings 0 in
+    for _ in range(3):
+        o = world.sample_observations(torch.zeros(1, 1, dtype=torch.float64), None, generator=g)[0]
+        belief = belief.update(world, 0, o, config, generator=g)
+    assert float(belief.weights[belief.particles[:, 0] < 0.5].sum()) > 0.9
 
 
 def test_a_belief_refuses_a_prior_of_another_shape():

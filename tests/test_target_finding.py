@@ -346,7 +346,8 @@ class StandingStill(voila.WorldModel):
 def test_a_static_floor_finds_the_asset_every_particle_had_lost(problem, static_floor):
     """The robot stands behind box 1 facing the asset; every particle of its belief holds the asset
     behind box 2. With the problem's filter settings and a static floor of 0.002 (10 of 5,000
-    particles take their asset location afresh from b_0 after each resampling) five scans put most
+    particles propose an asset location of b_0 after each resampling, kept where the scan supports
+    it better) five scans put most
     of the weight on the right location; without the floor no scan can."""
     config = voila.FilterConfig(**{**problem.spec.filter_options, "static_floor": static_floor})
     g = torch.Generator().manual_seed(0)

@@ -38,6 +38,17 @@ particles whose pose is still off, favours whichever hidden value best excuses t
 asset where a wall should be), and the other value dies out for good although the full
 likelihood does not tell them apart; the step costs one more likelihood evaluation.
 
+Static floor (``static_floor > 0``): a hidden constant whose true value every particle has lost
+(an asset location ruled out by a misleading reading) would never come back, since no kernel moves
+``static`` dimensions. After each resampling, a random ``static_floor`` share of the particles
+proposes the ``static`` values of a random draw of b_0 (``ParticleBelief.prior``) and keeps them
+with probability min(1, exp((l' - l) / lambda)) against the reading just filtered: a Metropolis
+step whose target, for that share, is b_0 over the static values weighed by this reading alone
+(the earlier readings are forgotten there, which is what lets a lost value come back). The floor
+brings back values the reading supports and leaves the particles alone where it does not
+(redrawing unconditionally would put particles on hypotheses the sensor has just ruled out). It
+costs two likelihood evaluations of that share.
+
 Recovery: if after reweighting no particle has a finite weight (every log-likelihood is -inf or
 NaN: the observation is impossible under every particle), the filter keeps the predicted
 particles with their prior weights (the observation is ignored for this step) and reports
@@ -61,12 +72,12 @@ class FilterConfig:
     """Parameters of the SIR update."""
 
     lam: float = 1.0  # lambda: temperature dividing log-likelihoods (larger -> flatter weights)
-    resample_threshold: float = 0.5  # resample when ESS < threshold * N
+    resample_threshold: float = 0.5  # resample when ESS < threshold * N (above 1: at every update)
     roughening: float = 0.2  # K of the post-resampling jitter K * range * N^(-1/S); 0 disables
     parameter_jitter: float = 0.0  # sd added to "parameter" dimensions after resampling, in their units
     max_stages: int = 0  # progressive correction: at most this many tempered stages where the full likelihood would collapse the ESS (0: plain SIR)
     stage_bandwidth: float = 0.3  # h of the Liu-West move after each stage: noise sd h x the weighted sd, in (0, 1)
-    static_floor: float = 0.0  # share of particles whose "static" dimensions are redrawn from the belief's prior after each resampling, in [0, 1): no hypothesis of b_0 is lost for good
+    static_floor: float = 0.0  # share of particles that propose "static" values of the belief's prior after each resampling, kept by a Metropolis test against the reading, in [0, 1): no hypothesis of b_0 is lost for good
 
     def __post_init__(self):
         check_kinds(self)
@@ -85,7 +96,7 @@ class ParticleBelief:
     ``recovered``, ``max_log_likelihood``. ``state_kinds`` (one of ``voila.problems.STATE_KINDS``
     per dimension, default all ``continuous``) says which dimensions the roughening jitters.
     ``prior [M, S]``: draws of b_0 (``Problem.initial_belief`` keeps its particles), whose
-    ``static`` values ``FilterConfig.static_floor`` redraws from; carried through every update.
+    ``static`` values ``FilterConfig.static_floor`` proposes from; carried through every update.
     """
 
     def __init__(self, particles: torch.Tensor, log_weights: torch.Tensor | None = None, info: dict | None = None,
@@ -237,24 +248,25 @@ class ParticleBelief:
                 predicted = self._move(predicted, log_weights, config, generator)
                 log_weights = torch.full_like(log_weights, -math.log(n))
         if resampled:
-            predicted = self._floored(predicted, config, generator)
+            predicted = self._floored(world_model, predicted, actions, latents, config, generator)
         info = {"ess": ess, "resampled": resampled, "recovered": recovered, "max_log_likelihood": max_log_likelihood,
                 "stages": stages}
         return ParticleBelief(predicted, log_weights, info, self.state_kinds, self.prior)
 
-    def _floored(self, particles, config, generator) -> torch.Tensor:
-        """``particles [N, S]`` (equally weighted) with the ``static`` dimensions of a random
-        ``static_floor`` share of them set to those of random rows of the prior: ``-> [N, S]``."""
+    def _floored(self, world_model, particles, actions, latents, config, generator) -> torch.Tensor:
+        """``particles [N, S]`` (equally weighted) after a random ``static_floor`` share of them
+        proposed the ``static`` values of random rows of the prior, each kept with probability
+        min(1, exp((l' - l) / lambda)) against the reading (module docstring): ``-> [N, S]``."""
         static = [j for j, kind in enumerate(self.state_kinds or ()) if kind == "static"]
         count = round(config.static_floor * particles.shape[0])
         if count == 0 or not static or self.prior is None:
             return particles
-        device = particles.device
-        chosen = torch.randperm(particles.shape[0], generator=generator, device=device)[:count]
-        rows = torch.randint(self.prior.shape[0], (count,), generator=generator, device=device)
-        columns = torch.tensor(static, device=device)
+        chosen = torch.randperm(particles.shape[0], generator=generator, device=particles.device)[:count]
+        current = particles[chosen]
+        scores = _scores(world_model, current, actions[:count], latents[:count], self.log_weights.dtype)
         particles = particles.clone()
-        particles[chosen[:, None], columns] = self.prior.to(device, particles.dtype)[rows[:, None], columns]
+        particles[chosen] = _metropolis(world_model, current, scores, self.prior.to(particles.device, particles.dtype),
+                                        static, actions[:count], latents[:count], config.lam, generator)
         return particles
 
     def _move(self, particles, log_weights, config, generator) -> torch.Tensor:
@@ -270,21 +282,12 @@ class ParticleBelief:
     def _static_move(self, world_model, particles, scores, donors, actions, latents, lam, generator) -> torch.Tensor:
         """One Metropolis-Hastings step on the ``static`` and ``categorical`` dimensions of
         ``particles [N, S]`` (log-likelihoods ``scores [N]``), against the posterior of the update
-        (module docstring): each proposes the values of a random particle of ``donors [N, S]`` (the
-        update's predicted particles, whose static values are the update's prior) and keeps them
-        with probability min(1, exp((l' - l) / lambda)). ``-> [N, S]``"""
-        kinds = self.state_kinds or ()
-        fixed = [j for j, kind in enumerate(kinds) if kind in ("static", "categorical")]
+        (module docstring); the proposals come from ``donors [N, S]``, the update's predicted
+        particles, whose static values are the update's prior. ``-> [N, S]``"""
+        fixed = [j for j, kind in enumerate(self.state_kinds or ()) if kind in ("static", "categorical")]
         if not fixed:
             return particles
-        n = particles.shape[0]
-        donor = torch.randint(donors.shape[0], (n,), generator=generator, device=particles.device)
-        proposed = particles.clone()
-        proposed[:, fixed] = donors[donor][:, fixed]
-        proposed_scores = _scores(world_model, proposed, actions, latents, scores.dtype)
-        log_u = torch.log(torch.rand(n, generator=generator, device=particles.device, dtype=scores.dtype))
-        accept = log_u < torch.nan_to_num((proposed_scores - scores) / lam, nan=-math.inf)
-        return torch.where(accept[:, None], proposed, particles)
+        return _metropolis(world_model, particles, scores, donors, fixed, actions, latents, lam, generator)
 
     def _progressive(self, world_model, particles, actions, latents, scores, config, target, generator):
         """Progressive correction (module docstring) of ``particles [N, S]`` with log-likelihoods
@@ -313,6 +316,21 @@ class ParticleBelief:
             stage = config.max_stages
         final = _normalised(log_weights + remaining * log_lik / config.lam)
         return particles, final, stage, scores
+
+
+def _metropolis(world_model, particles, scores, donors, columns, actions, latents, lam, generator) -> torch.Tensor:
+    """One Metropolis-Hastings step of ``particles [K, S]`` (log-likelihoods ``scores [K]``) on
+    dimensions ``columns``: each particle proposes those values of a random row of ``donors
+    [M, S]`` and keeps them with probability min(1, exp((l' - l) / lambda)), l' the proposal's
+    log-likelihood of ``latents``. ``-> [K, S]``"""
+    k = particles.shape[0]
+    donor = torch.randint(donors.shape[0], (k,), generator=generator, device=particles.device)
+    proposed = particles.clone()
+    proposed[:, columns] = donors[donor][:, columns]
+    proposed_scores = _scores(world_model, proposed, actions, latents, scores.dtype)
+    log_u = torch.log(torch.rand(k, generator=generator, device=particles.device, dtype=scores.dtype))
+    accept = log_u < torch.nan_to_num((proposed_scores - scores) / lam, nan=-math.inf)
+    return torch.where(accept[:, None], proposed, particles)
 
 
 def _scores(world_model, particles, actions, latents, dtype) -> torch.Tensor:

@@ -505,10 +505,10 @@ def _spec():
         # 36 bins at 2 cm noise pin the pose and the boxes to centimetres, far inside the spread
         # of 5,000 predicted particles over 12 dimensions: plain SIR leaves one particle, rarely
         # near the truth; progressive correction climbs to the peak in 5-10 tempered stages.
-        # (A static floor on the asset's location, --filter-option static_floor=0.002, rescued the
-        # reality runs whose belief settled on the wrong location but failed more in the training
-        # simulator: README, TargetFinding, so it is not set here)
-        filter_options={"parameter_jitter": 0.03, "max_stages": 40},
+        # The static floor (10 of 5,000 particles propose b_0's asset location after each
+        # resampling, kept by a Metropolis test against the scan) brings back the asset location
+        # a misleading scan made every particle drop, which no kernel would (README, TargetFinding)
+        filter_options={"parameter_jitter": 0.03, "max_stages": 40, "static_floor": 0.002},
         # the learned l, fitted on 50K random-walk rows that rarely reach the assets, is surer than
         # it should be there: at lambda 1 the fast model's beliefs at its collisions put the pose and
         # the boxes 10-40 cm (3-9 sd) off; lambda 2 and 3 cut its failures from 9 to 4 and 1 (README)

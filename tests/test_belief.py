@@ -380,8 +380,8 @@ def test_a_static_floor_brings_back_a_hypothesis_every_particle_lost(static_floo
 def test_a_static_floor_keeps_off_a_hypothesis_the_reading_rules_out():
     """Every particle holds the true flag 1 and the sensor (sd 0.1) rules 0 out at every reading:
     the floor's proposals of 0 (half of b_0) fail their Metropolis test, so after 10 updates no
-    particle holds 0, where redrawing 2% of them unconditionally would leave about 1% there. The
-    proposals that hold 1 are accepted: the floor is no-op on the right hypothesis, not frozen."""
+    particle holds 0, where redrawing 2% of them unconditionally would leave about 1% there. When
+    the readings then turn to 0, the same floor brings 0 in: the test rejects, it does not freeze."""
     world, g = FlagSensorWorld(noise=0.1), torch.Generator().manual_seed(0)
     prior = (torch.rand(1000, 1, generator=g) < 0.5).double()
     belief = ParticleBelief(torch.ones(1000, 1, dtype=torch.float64), state_kinds=("static",), prior=prior)

@@ -347,8 +347,8 @@ def test_a_static_floor_finds_the_asset_every_particle_had_lost(problem, static_
     """The robot stands behind box 1 facing the asset; every particle of its belief holds the asset
     behind box 2. With the problem's filter settings and a static floor of 0.002 (10 of 5,000
     particles propose an asset location of b_0 after each resampling, kept where the scan supports
-    it better) five scans put most
-    of the weight on the right location; without the floor no scan can."""
+    it better) five scans put most of the weight on the right location; without the floor no scan
+    can."""
     config = voila.FilterConfig(**{**problem.spec.filter_options, "static_floor": static_floor})
     g = torch.Generator().manual_seed(0)
     truth = state(-1.65, 0.2, math.pi / 2).float()  # the asset (behind box 1) 0.6 m ahead

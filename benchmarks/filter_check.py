@@ -13,7 +13,8 @@ than sd means an under-confident belief, a larger one an over-confident one. Als
 per update. Prints a Markdown table (first and last step) and writes every number with --json.
 
 Usage: python benchmarks/filter_check.py PROBLEM MODEL_DIR [--split S] [--episodes 40]
-       [--steps 5] [--action A] [--particles 5000] [--lam L] [--dtype float32] [--json PATH]
+       [--first-seed 0] [--steps 5] [--action A] [--particles 5000] [--lam L] [--dtype float32]
+       [--json PATH]
 """
 
 import argparse
@@ -68,8 +69,15 @@ def main() -> None:
     ap.add_argument("--dtype", default="float32", help="the learned model's network dtype")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    for name, least in (("episodes", 1), ("steps", 0), ("particles", 1)):
+        if getattr(args, name) < least:
+            ap.error(f"--{name} must be >= {least}, got {getattr(args, name)}")
+    if args.lam is not None and not args.lam > 0:
+        ap.error(f"--lam must be positive, got {args.lam}")
     torch.set_num_threads(1)
     problem = voila.make(args.problem, **({"split": args.split} if args.split else {}))
+    if args.action is not None and not 0 <= args.action < problem.simulator.num_actions:
+        ap.error(f"--action must be an action index in [0, {problem.simulator.num_actions}), got {args.action}")
     models = {"true": ("true", problem.true_model),
               "learned": (args.model, resolve_world_model(problem, args.model, dtype=args.dtype))}
     configs = {k: filter_config(problem, EvaluationConfig(model=m, lam=None if k == "true" else args.lam))

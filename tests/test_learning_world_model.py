@@ -115,6 +115,53 @@ def test_large_batches_run_in_chunks_with_the_same_results(fp_model, monkeypatch
         assert x.shape == y.shape and torch.allclose(x, y, atol=1e-5)
 
 
+class HiddenContext(WorldModel):
+    """A model with its likelihood context hidden (the base class's: C = 0, l computed whole)."""
+
+    def __init__(self, inner: WorldModel):
+        self.inner = inner
+        self.state_dim, self.obs_shape, self.num_actions = inner.state_dim, inner.obs_shape, inner.num_actions
+
+    def sample_next_states(self, states, actions, generator=None):
+        return self.inner.sample_next_states(states, actions, generator)
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return self.inner.sample_observations(next_states, actions, generator)
+
+    def log_likelihood(self, next_states, actions, observations):
+        return self.inner.log_likelihood(next_states, actions, observations)
+
+
+def test_the_likelihood_context_gives_the_same_likelihood_and_the_same_plan(fp_model):
+    """l(s', a, x) from mu(s', a) computed once equals l computed whole; the planner, which keeps
+    the context per branch reference and per successor, plans the same tree as without it."""
+    out, _ = fp_model
+    wm = load_world_model(out)
+    g = torch.Generator().manual_seed(5)
+    s, a = torch.rand(300, 2, generator=g), torch.randint(9, (300,), generator=g)
+    x = wm.sample_latents(s, a, g)
+    context = wm.likelihood_context(s, a)
+    assert context.shape == (300, 4) and context.dtype == torch.float32
+    assert torch.allclose(wm.context_log_likelihood(s, a, x, context), wm.latent_log_likelihood(s, a, x), atol=1e-5)
+    with pytest.raises(ValueError, match=r"context must be \[300, 4\] \(likelihood_context\), got \[300, 3\]"):
+        wm.context_log_likelihood(s, a, x, context[:, :3])
+    hidden = HiddenContext(wm)
+    assert hidden.likelihood_context(s, a).shape == (300, 0)
+    assert torch.equal(hidden.context_log_likelihood(s, a, x, hidden.likelihood_context(s, a)), wm.latent_log_likelihood(s, a, x))
+
+    p = voila.make("floor-positioning")
+    belief = p.initial_belief(500, generator=torch.Generator().manual_seed(0))
+    config = voila.VOPPConfig(simulations=768, num_parallel_sims=96, max_depth=6, seed=3)
+    plans = []
+    for model in (wm, hidden):
+        planner = voila.VOPP(p.task, model, config)
+        action, info = planner.plan(belief, time_budget_s=60.0)
+        plans.append((action, info["root_q"], info["root_visits"], info["tree_nodes"]))
+        assert planner.tree["context"].shape[1] == (4 if model is wm else 0)
+    assert plans[0][0] == plans[1][0] and plans[0][2] == plans[1][2] and plans[0][3] == plans[1][3]
+    assert max(abs(q - r) for q, r in zip(plans[0][1], plans[1][1])) < 1e-4
+
+
 def test_particle_filter_runs_on_the_learned_model(fp_model):
     out, _ = fp_model
     wm = load_world_model(out)

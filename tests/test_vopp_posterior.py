@@ -35,12 +35,15 @@ from voila.pomdp import Task, WorldModel
 
 
 def depth_one_branches(planner: voila.VOPP) -> torch.Tensor:
-    """The children of the root's only action node (the depth-1 observation branches)."""
+    """The children of the root's only action node (the depth-1 observation branches) that hold an
+    observation: those a simulation joined (a branch only its opening simulation reached has none)."""
     tree = planner.tree
     start, count = int(tree["child_start"][ROOT, 0]), int(tree["num_children"][ROOT, 0])
     branches = tree.child_pool[start : start + count].clone()
     assert bool((tree["parent"].index_select(0, branches) == ROOT * planner.num_actions).all())
-    return branches
+    observed = tree["observed"].index_select(0, branches)
+    assert torch.equal(observed, tree["visits"].index_select(0, branches) > 1)
+    return branches[observed]
 
 
 def plan_branches(task: Task, world: WorldModel, belief: ParticleBelief, config: voila.VOPPConfig):
@@ -85,6 +88,17 @@ class LinearGaussianWorld(WorldModel):
 
     def log_likelihood(self, next_states, actions, observations):
         return -0.5 * ((observations[:, 0] - next_states[:, 0]) / self.r) ** 2  # unnormalised
+
+
+class LinearGaussianContextWorld(LinearGaussianWorld):
+    """The same model with its likelihood read from a context (s' itself), never from the states
+    passed to it: a context that did not travel with its state would score the wrong one."""
+
+    def likelihood_context(self, next_states, actions):
+        return next_states.to(torch.float32)
+
+    def context_log_likelihood(self, next_states, actions, latents, context):
+        return -0.5 * ((latents[:, 0] - context[:, 0].double()) / self.r) ** 2
 
 
 class PowerTask(Task):
@@ -132,7 +146,8 @@ def kalman_posterior(o: float, r: float) -> tuple[float, float]:
     return M0 + gain * (o - M0), (1 - gain) * prior_var
 
 
-def gaussian_branches(r: float, seeds, batch: int, sims: int, num_candidates: int = 4) -> list[dict]:
+def gaussian_branches(r: float, seeds, batch: int, sims: int, num_candidates: int = 4,
+                      world=LinearGaussianWorld) -> list[dict]:
     """Every depth-1 branch with >= MIN_ARRIVALS arrivals, over ``seeds``: arrivals, observation,
     the exact posterior's mean and variance, the arrivals' mean and variance."""
     particles = root_particles()
@@ -140,8 +155,8 @@ def gaussian_branches(r: float, seeds, batch: int, sims: int, num_candidates: in
     rows = []
     for seed in seeds:
         config = depth_one_config(seed, batch, sims, num_candidates=num_candidates, dtype=torch.float64)
-        visits, obs, mean = plan_branches(PowerTask(1), LinearGaussianWorld(r), belief, config)
-        visits2, obs2, second = plan_branches(PowerTask(2), LinearGaussianWorld(r), belief, config)
+        visits, obs, mean = plan_branches(PowerTask(1), world(r), belief, config)
+        visits2, obs2, second = plan_branches(PowerTask(2), world(r), belief, config)
         assert torch.equal(visits, visits2) and torch.equal(obs, obs2), "the tree depends on the heuristic"
         for n, o, m, m2 in zip(visits.tolist(), obs[:, 0].tolist(), mean.tolist(), second.tolist()):
             if n < MIN_ARRIVALS:
@@ -198,6 +213,18 @@ def test_moderate_observation_branches_hold_the_kalman_posterior():
     """
     r = 1.0
     stats = summarise(gaussian_branches(r, GAUSS_SEEDS, GAUSS_BATCH, GAUSS_SIMS), r)
+    assert len(stats["typical"]) >= 30
+    check_branches(stats, inflation=8.0)
+    assert abs(stats["mean_var_ratio"] - 1) < 0.06, stats["mean_var_ratio"]
+    assert abs(stats["mean_toward_obs"]) < 0.06, stats["mean_toward_obs"]
+    assert stats["rms_err"] < 0.13, stats["rms_err"]
+
+
+def test_a_likelihood_context_travels_with_its_state():
+    """The moderate case's checks with the likelihood read from contexts only (the branch
+    reference's kept in the tree and moved with it, the successors' computed per level)."""
+    r = 1.0
+    stats = summarise(gaussian_branches(r, GAUSS_SEEDS, GAUSS_BATCH, GAUSS_SIMS, world=LinearGaussianContextWorld), r)
     assert len(stats["typical"]) >= 30
     check_branches(stats, inflation=8.0)
     assert abs(stats["mean_var_ratio"] - 1) < 0.06, stats["mean_var_ratio"]

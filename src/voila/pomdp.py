@@ -144,6 +144,20 @@ class WorldModel(abc.ABC):
         ``log_likelihood``)."""
         return self.log_likelihood(next_states, actions, latents)
 
+    def likelihood_context(self, next_states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The part of the likelihood that depends on (s', a) alone, whatever the observation, for
+        scoring one state against many latents without recomputing it (the planner keeps one per
+        branch): ``[B, S], [B] -> [B, C]`` float32 (default: nothing, C = 0)."""
+        return torch.zeros(next_states.shape[0], 0, dtype=torch.float32, device=next_states.device)
+
+    def context_log_likelihood(
+        self, next_states: torch.Tensor, actions: torch.Tensor, latents: torch.Tensor, context: torch.Tensor
+    ) -> torch.Tensor:
+        """``latent_log_likelihood(next_states, actions, latents)`` given ``context =
+        likelihood_context(next_states, actions)``: ``[B, S], [B], [B, *latent_shape], [B, C] -> [B]``
+        (default: the context is not used)."""
+        return self.latent_log_likelihood(next_states, actions, latents)
+
 
 class Task(abc.ABC):
     """What the agent is asked to do in a world: initial belief, reward, termination, discount.
@@ -230,3 +244,9 @@ class CompositeWorldModel(WorldModel):
 
     def latent_log_likelihood(self, next_states, actions, latents):
         return self.observations.latent_log_likelihood(next_states, actions, latents)
+
+    def likelihood_context(self, next_states, actions):
+        return self.observations.likelihood_context(next_states, actions)
+
+    def context_log_likelihood(self, next_states, actions, latents, context):
+        return self.observations.context_log_likelihood(next_states, actions, latents, context)

@@ -106,6 +106,12 @@ class TimedWorldModel(WorldModel):
     def latent_log_likelihood(self, next_states, actions, latents):
         return self._timed(self.inner.latent_log_likelihood, next_states, actions, latents)
 
+    def likelihood_context(self, next_states, actions):
+        return self._timed(self.inner.likelihood_context, next_states, actions)
+
+    def context_log_likelihood(self, next_states, actions, latents, context):
+        return self._timed(self.inner.context_log_likelihood, next_states, actions, latents, context)
+
 
 def run_vopp(problem, config: VOPPConfig, budget_s: float, runs: int, seed: int, world_model=None) -> dict:
     """Median VOPP throughput over ``runs`` plans from b_0 (after one warm-up plan), with the

@@ -128,12 +128,16 @@ class LikelihoodModel(nn.Module):
         t = torch.log1p(r.to(torch.float32) ** 2 / self.nu) * (-(self.nu + 1) / 2)  # log Student-t, per dimension
         return self.net.rest(h)[..., 0].to(torch.float32) + t @ F.softplus(self.quad.to(torch.float32))
 
-    def forward(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """l(s'_i, a_i, x_i) for each row: ``-> [B]`` float32."""
+    def forward(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor, mu: torch.Tensor | None = None) -> torch.Tensor:
+        """l(s'_i, a_i, x_i) for each row: ``-> [B]`` float32. ``mu [B, X]``: :meth:`mu` of the
+        rows where the caller has it already (one state scored against several observations);
+        computed here when None."""
         s_n = self.state_norm(s.to(torch.float32))
         x = x.to(torch.float32)
         h = self._state_part(s_n, a) + self._obs_part(self.obs_norm(x))
-        r = self._residual(x - self.mu(s, a)) if self.residual else None
+        if self.residual and mu is None:
+            mu = self.mu(s, a)
+        r = self._residual(x - mu) if self.residual else None
         return self._head(h, r)
 
     def pair_logits(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

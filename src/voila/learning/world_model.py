@@ -344,6 +344,36 @@ class LearnedWorldModel(WorldModel):
                                   latents.reshape(latents.shape[0], -1))
         return out.clone()
 
+    def likelihood_context(self, next_states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The residual likelihood's mu(s', a) (f_Z's noise-free output plus the observation mean,
+        :meth:`LikelihoodModel.mu`), two of l's three networks: ``[B, S], [B] -> [B, X]`` float32
+        (``[B, 0]`` for a plain l, which has no per-state part)."""
+        check_states(next_states, self.state_dim, "next_states")
+        check_actions(actions, self.num_actions, next_states.shape[0])
+        if not self.l.residual:
+            return super().likelihood_context(next_states, actions)
+        with torch.inference_mode():
+            mu = self._in_chunks(lambda s, a: self.l.mu(s, a), self.f_Z.net.width, self.observed_states(next_states), actions)
+        return mu.clone()
+
+    def context_log_likelihood(self, next_states: torch.Tensor, actions: torch.Tensor, latents: torch.Tensor,
+                               context: torch.Tensor) -> torch.Tensor:
+        """l(s', a, x) with mu(s', a) = ``context [B, X]`` from :meth:`likelihood_context`:
+        ``[B, S], [B], [B, *latent_shape], [B, X] -> [B]`` float32 (the same values as
+        :meth:`latent_log_likelihood`, without running f_Z and mu again)."""
+        if not self.l.residual:
+            return self.latent_log_likelihood(next_states, actions, latents)
+        check_states(next_states, self.state_dim, "next_states")
+        check_actions(actions, self.num_actions, next_states.shape[0])
+        check_observations(latents, self.latent_shape, next_states.shape[0], "latents")
+        if context.shape != (next_states.shape[0], self.l.obs_dim):
+            raise ValueError(f"context must be [{next_states.shape[0]}, {self.l.obs_dim}] (likelihood_context), "
+                             f"got {list(context.shape)}")
+        with torch.inference_mode():
+            out = self._in_chunks(self.l, self.l.net.width, self.observed_states(next_states), actions,
+                                  latents.reshape(latents.shape[0], -1), context)
+        return out.clone()
+
     def log_likelihood(self, next_states: torch.Tensor, actions: torch.Tensor,
                        observations: torch.Tensor) -> torch.Tensor:
         """l(s', a, E(a, o)): ``[B, S], [B], [B, *obs_shape] -> [B]`` float32 (unnormalised log-likelihood)."""

@@ -17,10 +17,13 @@ Belief nodes:
 - ``leaf_square [Nb]`` float64: the sum of the squared leaf values (``"mean_minus_sd"`` only).
 - ``weighted_value [Nb]`` float64: N(b) V(b) as last added into the parent's ``action_return``.
 - ``parent [Nb]`` int64: flat id of the action node the node hangs under (the sink's for the root).
-- ``obs [Nb, *latent_shape]``: the branch's latent observation (``WorldModel.sample_latents``: o
-  itself, or an image model's z); ``state [Nb, S]``: the successor state that produced it (the
-  branch's reference particle).
-- ``scratch [Nb]`` int64: work space of the backup (which position stands for a node).
+- ``state [Nb, S]``: the branch's reference particle (first the successor state that opened the
+  branch); ``obs [Nb, *latent_shape]``: the branch's latent observation, drawn from the opening
+  state (``WorldModel.sample_latents``: o itself, or an image model's z), and ``context [Nb, C]``
+  float32: the reference's likelihood context (``WorldModel.likelihood_context``; C = 0 for a
+  model without one); both valid where ``observed [Nb]`` bool, set when a simulation first joins
+  the branch (a branch never joined needs no observation).
+- ``scratch [Nb]`` int64: work space of the backup and of the resampling (which position stands for a node).
 - ``psi [Nb, A]``: preferences Psi(b, a); entries of unexpanded actions hold the prior.
 - ``psi_set [Nb, A]`` (0/1 in the search dtype): 1 where ``psi`` holds a value of the PORPP update
   (the action was expanded at the node's last backup), 0 where the action has never been updated;
@@ -55,7 +58,7 @@ SINK = 0  # row of the sink belief node (its action nodes are flat ids 0 .. A - 
 ROOT = 1  # row of the root belief node
 LEAF_ESTIMATES = ("min", "mean", "mean_minus_sd")  # how a node combines its arrivals' leaf values into H(b)
 CLEARED = (  # the tables an empty node holds zeros in (and leaf_total: +inf or 0 by the leaf estimate)
-    "visits", "leaf_square", "weighted_value", "psi", "psi_set",
+    "visits", "leaf_square", "weighted_value", "psi", "psi_set", "observed",
     "action_visits", "action_return", "num_children", "child_start", "child_capacity",
 )
 ORDER_POOL = 1 << 16  # random action orders drawn once per tree (fewer for very many actions), one per new node
@@ -75,6 +78,7 @@ class BeliefTree:
         capacity: int = 1 << 14,
         generator: torch.Generator | None = None,
         leaf_estimate: str = "min",
+        context_dim: int = 0,
     ):
         if num_actions > torch.iinfo(torch.int16).max:
             raise ValueError(f"the belief tree supports at most 32767 actions, got {num_actions}")
@@ -90,6 +94,8 @@ class BeliefTree:
             "parent": ((), i64),
             "obs": (tuple(latent_shape), obs_dtype),
             "state": ((state_dim,), dtype),
+            "context": ((context_dim,), torch.float32),
+            "observed": ((), torch.bool),
             "scratch": ((), i64),
             "psi": (a, dtype),
             "psi_set": (a, dtype),
@@ -166,13 +172,12 @@ class BeliefTree:
         self,
         n: int,
         parent: torch.Tensor,
-        obs: torch.Tensor | None = None,
         state: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
     ) -> slice:
         """Append ``n`` empty belief nodes under action nodes ``parent [n]`` (flat ids); returns
-        their rows. ``obs [n, *latent_shape]`` and ``state [n, S]``: the branch observations and the
-        states that produced them (unset for the sink and the root). The rows are already empty
+        their rows. ``state [n, S]``: the successor states that open the branches (unset for the
+        sink and the root); their observations are drawn later (``observed`` 0). The rows are already empty
         (:meth:`reset`, :meth:`reserve`): a new node's preferences are all 0, the uniform reference
         policy until its first backup writes the prior.
         """
@@ -182,8 +187,6 @@ class BeliefTree:
         t["parent"][rows] = parent
         pick = torch.randint(self.action_orders.shape[0], (n,), generator=generator, device=self.device)
         t["action_rank"][rows] = self.action_orders.index_select(0, pick)
-        if obs is not None:
-            t["obs"][rows] = obs
         if state is not None:
             t["state"][rows] = state
         self.num_nodes += n

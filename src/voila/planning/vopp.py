@@ -89,9 +89,9 @@ Tensor layout and reuse: the tree lives in :class:`~voila.planning.tree.BeliefTr
 grow by doubling and are reused from one ``plan`` call to the next. Finished simulations stay in
 the batch, parked at the sink node (fixed shapes); node indices are int64. Three places take a
 compacted subset instead of a fixed-shape mask, on purpose: the rows of newly created nodes
-(written as one contiguous slice, and only they sample an observation), the joining
-simulations' resampling (K likelihood evaluations each, which would be wasted on the creators,
-the majority at deep levels) and the distinct nodes of a backup level (shallow levels repeat a
+(written as one contiguous slice), the joining simulations' resampling (K likelihood evaluations
+each, and the observation of a branch joined for the first time: both would be wasted on the
+creators, the majority at deep levels, most of whose branches are never joined) and the distinct nodes of a backup level (shallow levels repeat a
 few nodes thousands of times). Each level reads a handful of counts on the host (new nodes,
 moved blocks, simulations still going), which sizes those subsets.
 """
@@ -230,6 +230,7 @@ class VOPP(Planner):
         self._workers: parallel.WorkerPool | None = None  # num_workers > 1: started here, outside any plan's budget
         self._worker_key: int | None = None  # this planner's id in its worker pool
         self._fresh_tree = False  # the tree was just made (here): the first plan uses it as it is
+        self._context_dim = 0  # width C of the world model's likelihood context (set with the tree)
         if config.num_workers > 1:
             self._workers = parallel.worker_pool(task, world_model, config.num_workers)
             self._worker_key = parallel.register_planner(self, self._workers)
@@ -379,7 +380,8 @@ class VOPP(Planner):
             actions = torch.zeros(rows, dtype=torch.long, device=device)
             start = time.perf_counter()
             next_states = wm.sample_next_states(states, actions, generator=generator)
-            wm.latent_log_likelihood(next_states, actions, wm.sample_latents(next_states, actions, generator=generator))
+            latents = wm.sample_latents(next_states, actions, generator=generator)
+            wm.context_log_likelihood(next_states, actions, latents, wm.likelihood_context(next_states, actions))
             self._level_cost.first_guess(rows, time.perf_counter() - start)
 
     def _prepare(self, device: torch.device) -> BeliefTree:
@@ -387,13 +389,15 @@ class VOPP(Planner):
         wm = self.world_model
         if self.tree is None or self.tree.device != device:
             probe = torch.zeros(1, wm.state_dim, dtype=self.config.dtype, device=device)
+            probe_action = torch.zeros(1, dtype=torch.long, device=device)
             with unchecked():
-                obs_dtype = wm.sample_latents(probe, torch.zeros(1, dtype=torch.long, device=device)).dtype
+                obs_dtype = wm.sample_latents(probe, probe_action).dtype
+                self._context_dim = wm.likelihood_context(probe, probe_action).shape[1]
             capacity = 4 * max(self.config.num_parallel_sims, self.config.max_parallel_sims)
             self._generator = torch.Generator(device).manual_seed(self.config.seed)
             self.tree = BeliefTree(
                 self.num_actions, wm.state_dim, wm.latent_shape, obs_dtype, self.config.dtype, device, capacity,
-                self._generator, self.config.leaf_estimate,
+                self._generator, self.config.leaf_estimate, self._context_dim,
             )
         elif self._fresh_tree:
             self._fresh_tree = False
@@ -514,9 +518,9 @@ class VOPP(Planner):
         created = torch.nonzero(creates).squeeze(1)
         created_under = action_node.index_select(0, created)
         created_states = next_states.index_select(0, created)
-        # Only the simulations that open a branch need an observation: x ~ Z(s', a), latent (see WorldModel).
-        observations = wm.sample_latents(created_states, actions.index_select(0, created), generator=generator)
-        tree.new_nodes(created.numel(), created_under, observations, created_states, generator)
+        # A new branch keeps the state that opened it; its observation x ~ Z(s', a) (latent, see
+        # WorldModel) is drawn when a simulation first joins it (most branches are never joined).
+        tree.new_nodes(created.numel(), created_under, state=created_states, generator=generator)
         slots = (block_start + old_children + rank).index_select(0, created)
         tree.child_pool.index_copy_(0, slots, new_ids.index_select(0, created))
         tree.flat("num_children").index_copy_(0, created_under, children.index_select(0, created))
@@ -539,6 +543,7 @@ class VOPP(Planner):
                 next_states,
                 group_start.index_select(0, joins),
                 group_size.index_select(0, joins),
+                actions,
             )
             next_states.index_copy_(0, joins, resampled)
 
@@ -554,6 +559,7 @@ class VOPP(Planner):
         successors: torch.Tensor,
         group_start: torch.Tensor,
         group_size: torch.Tensor,
+        successor_actions: torch.Tensor,
     ) -> torch.Tensor:
         """New successor states of the joining simulations ``joins [J]`` (positions in the batch),
         by conditional sampling-importance-resampling against the branch's observation o.
@@ -567,10 +573,19 @@ class VOPP(Planner):
         Each joined branch's reference state then moves to the draw of one of its joiners, so the
         reference travels over the posterior from one joining to the next instead of pinning every
         arrival to the state that opened the branch. ``-> [J, S]``.
+
+        A branch joined for the first time gets its observation here (:meth:`_observe_branches`).
+        Where the world model has a likelihood context (``WorldModel.likelihood_context``: a learned
+        l's mu(s', a), two of its three networks), it is computed once per distinct candidate, not
+        once per candidate row: for the successors among the candidates (``successor_actions [B]``
+        their actions), and for a branch's reference when the branch is first joined; the tree
+        keeps it with the reference (``context``) and moves it with it.
         """
         tree, cfg = self.tree, self.config
         num, k = joins.numel(), cfg.num_candidates
         device, generator = joins.device, self._generator
+        rows = torch.arange(num, device=device)
+        self._observe_branches(branch, actions, rows)
         offsets = torch.rand(num, k - 2, generator=generator, device=device, dtype=torch.float64) * group_size[:, None]
         mates = (group_start[:, None] + offsets.long()).clamp(max=successors.shape[0] - 1)
         candidates = torch.cat(
@@ -582,15 +597,69 @@ class VOPP(Planner):
             dim=1,
         )
         observations = tree["obs"].index_select(0, branch).repeat_interleave(k, dim=0)
-        log_lik = self.world_model.latent_log_likelihood(
-            candidates.view(num * k, -1), actions.repeat_interleave(k), observations
-        ).view(num, k)
+        candidate_actions = actions.repeat_interleave(k)
+        if not self._context_dim:
+            log_lik = self.world_model.latent_log_likelihood(candidates.view(num * k, -1), candidate_actions, observations)
+        else:
+            contexts = self._successor_contexts(successors, successor_actions, torch.cat([joins, mates.view(-1)]))
+            candidate_contexts = torch.cat(
+                [
+                    tree["context"].index_select(0, branch)[:, None],
+                    contexts.index_select(0, joins)[:, None],
+                    contexts.index_select(0, mates.view(-1)).view(num, k - 2, -1),
+                ],
+                dim=1,
+            )
+            log_lik = self.world_model.context_log_likelihood(
+                candidates.view(num * k, -1), candidate_actions, observations, candidate_contexts.view(num * k, -1)
+            )
+        log_lik = log_lik.view(num, k)
         log_weight = torch.nan_to_num(log_lik.to(cfg.dtype), nan=-torch.inf) / cfg.lam
         uniform = torch.rand(num, k, generator=generator, device=device, dtype=cfg.dtype)
         choice = torch.argmax(log_weight - torch.log(-torch.log(uniform)), dim=1)
-        drawn = candidates[torch.arange(num, device=device), choice]
-        tree["state"].index_copy_(0, branch, drawn)  # duplicates: one joiner's draw per branch stays
+        drawn = candidates[rows, choice]
+        if not self._context_dim:
+            tree["state"].index_copy_(0, branch, drawn)  # duplicates: one joiner's draw per branch stays
+        else:  # the state and its context of the same joiner: the one that wins a scatter to the scratch cell
+            scratch = tree["scratch"]
+            scratch.index_copy_(0, branch, rows)
+            keep = torch.nonzero(scratch.index_select(0, branch) == rows).squeeze(1)
+            kept = branch.index_select(0, keep)
+            tree["state"].index_copy_(0, kept, drawn.index_select(0, keep))
+            tree["context"].index_copy_(0, kept, candidate_contexts[rows, choice].index_select(0, keep))
         return drawn
+
+    def _successor_contexts(self, successors: torch.Tensor, actions: torch.Tensor, used: torch.Tensor) -> torch.Tensor:
+        """The likelihood contexts of the successors ``successors [B, S]`` (actions ``actions [B]``)
+        at the batch positions ``used [M]`` (with repeats), each distinct one computed once:
+        ``-> [B, C]`` (rows not used left 0)."""
+        needed = torch.zeros(successors.shape[0], dtype=torch.bool, device=successors.device)
+        needed[used] = True
+        distinct = torch.nonzero(needed).squeeze(1)
+        contexts = torch.zeros(successors.shape[0], self._context_dim, device=successors.device)
+        contexts.index_copy_(0, distinct, self.world_model.likelihood_context(
+            successors.index_select(0, distinct), actions.index_select(0, distinct)))
+        return contexts
+
+    def _observe_branches(self, branch: torch.Tensor, actions: torch.Tensor, rows: torch.Tensor) -> None:
+        """Draw the observation x ~ Z(s', a) of each branch in ``branch [J]`` (with repeats;
+        ``actions [J]`` the actions they hang under, ``rows [J]`` = 0 .. J - 1) that has none yet,
+        from the state that opened it (still its reference: only joins move it), and that state's
+        likelihood context where the model has one; once per distinct branch (the position that
+        wins a scatter to its scratch cell). A branch's observation depends on its opening state
+        alone, so drawing it at the first join instead of at the opening is the same draw."""
+        tree = self.tree
+        scratch = tree["scratch"]
+        scratch.index_copy_(0, branch, rows)
+        first = (scratch.index_select(0, branch) == rows) & ~tree["observed"].index_select(0, branch)
+        pick = torch.nonzero(first).squeeze(1)
+        if pick.numel():
+            new, new_actions = branch.index_select(0, pick), actions.index_select(0, pick)
+            states = tree["state"].index_select(0, new)
+            tree["obs"].index_copy_(0, new, self.world_model.sample_latents(states, new_actions, generator=self._generator))
+            if self._context_dim:
+                tree["context"].index_copy_(0, new, self.world_model.likelihood_context(states, new_actions))
+            tree["observed"].index_fill_(0, new, True)
 
     # --- backup ---------------------------------------------------------------------------
     def _log_sum_exp(self, psi: torch.Tensor) -> torch.Tensor:

@@ -457,6 +457,16 @@ def test_bench_planner_writes_rates_and_a_profile(tmp_path, capsys):
     assert all(row["calls"] >= 1 for row in result["profile"])
 
 
+def test_bench_planner_plans_each_problem_as_evaluate_does():
+    from voila.commands.bench_planner import evaluated_config
+
+    tf = voila.make("target-finding")
+    learned = evaluated_config(tf, "runs/model", seed=3)
+    assert (learned.max_depth, learned.min_parallel_sims, learned.lam, learned.seed) == (20, 2048, tf.spec.learned_lam, 3)
+    assert evaluated_config(tf, "true").lam == 1.0
+    assert evaluated_config(voila.make("floor-positioning"), "true", seed=0) == voila.VOPPConfig(seed=0)
+
+
 # --- leaf estimates -------------------------------------------------------------------------------
 def test_mean_minus_sd_leaf_estimate_does_not_fall_with_arrivals():
     from voila.planning.tree import BeliefTree

@@ -1,7 +1,8 @@
 """``voila bench planner``: VOPP's search throughput beside pomdp_py's POMCP, in one process.
 
 VOPP plans from the problem's initial belief at its default configuration (the one ``voila
-evaluate`` and ``voila demo`` plan with) first, then at the default without batch growth
+evaluate`` and ``voila demo`` plan with: the problem's planner options over ``VOPPConfig``'s
+defaults) first, then at the default without batch growth
 (``num_parallel_sims`` every iteration), then at each tuned ``--tuned`` batch size (that many
 every iteration), and pomdp_py's POMCP with the true model after them, all for the same budget, after a warm-up,
 ``--runs`` times each; the JSON reports medians per configuration and each one's ratio to the one
@@ -225,6 +226,14 @@ def register(bench_subparsers) -> None:
     parser.set_defaults(func=run)
 
 
+def evaluated_config(problem, model: str, **fields) -> VOPPConfig:
+    """The VOPP configuration ``voila evaluate`` plans ``problem`` with: the problem's planner
+    options (``ProblemSpec.planner_options["vopp"]``) over the defaults, the branch weights'
+    lambda 1 for the true model and the problem's ``learned_lam`` for a learned one, then ``fields``."""
+    lam = 1.0 if model == "true" else problem.spec.learned_lam
+    return VOPPConfig(**{**problem.spec.planner_options.get("vopp", {}), "lam": lam, **fields})
+
+
 def run(args) -> None:
     if args.runs < 1 or args.budget <= 0:
         raise SystemExit("--runs must be >= 1 and --budget > 0")
@@ -243,7 +252,7 @@ def run(args) -> None:
         from voila.experiments.evaluate import resolve_world_model
 
         world_model = resolve_world_model(problem, args.model, args.device)
-    default = VOPPConfig(device=args.device, seed=args.seed, num_workers=args.workers)
+    default = evaluated_config(problem, args.model, device=args.device, seed=args.seed, num_workers=args.workers)
     fixed = replace(default, target_iterations=None)  # every iteration num_parallel_sims
     configurations = [
         ("default", default),

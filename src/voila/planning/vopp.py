@@ -27,7 +27,9 @@ built on Partially Observable Reference Policy Programming (PORPP). Symbols:
   among such actions), as MCTS expands untried actions before it selects among tried ones.
 - Progressive widening (PW) with k_o, alpha_o > 0: an action node gets a new observation branch,
   made from a newly sampled observation, while |C(a)| < k_o N(a)^alpha_o; otherwise the
-  simulation joins an existing branch, chosen uniformly. A joining simulation's successor state
+  simulation joins an existing branch, chosen uniformly. (The observation o ~ Z(s', a) of the
+  opening state s' is drawn when the branch is first joined: it is needed only then, and most
+  branches are never joined.) A joining simulation's successor state
   is replaced by a conditional sampling-importance-resampling draw among K candidates: the
   branch's reference state (a draw from the branch posterior b(s' | b, a, o): first the state that
   produced o, then the latest such draw), the simulation's own successor and K - 2 successors of
@@ -91,8 +93,8 @@ the batch, parked at the sink node (fixed shapes); node indices are int64. Three
 compacted subset instead of a fixed-shape mask, on purpose: the rows of newly created nodes
 (written as one contiguous slice), the joining simulations' resampling (K likelihood evaluations
 each, and the observation of a branch joined for the first time: both would be wasted on the
-creators, the majority at deep levels, most of whose branches are never joined) and the distinct nodes of a backup level (shallow levels repeat a
-few nodes thousands of times). Each level reads a handful of counts on the host (new nodes,
+creators, the majority at deep levels, most of whose branches are never joined) and the
+distinct nodes of a backup level (shallow levels repeat a few nodes thousands of times). Each level reads a handful of counts on the host (new nodes,
 moved blocks, simulations still going), which sizes those subsets.
 """
 

@@ -353,7 +353,7 @@ class LearnedWorldModel(WorldModel):
         if not self.l.residual:
             return super().likelihood_context(next_states, actions)
         with torch.inference_mode():
-            mu = self._in_chunks(lambda s, a: self.l.mu(s, a), self.f_Z.net.width, self.observed_states(next_states), actions)
+            mu = self._in_chunks(self.l.mu, self.f_Z.net.width, self.observed_states(next_states), actions)
         return mu.clone()
 
     def context_log_likelihood(self, next_states: torch.Tensor, actions: torch.Tensor, latents: torch.Tensor,

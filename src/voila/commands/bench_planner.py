@@ -227,11 +227,12 @@ def register(bench_subparsers) -> None:
 
 
 def evaluated_config(problem, model: str, **fields) -> VOPPConfig:
-    """The VOPP configuration ``voila evaluate`` plans ``problem`` with: the problem's planner
-    options (``ProblemSpec.planner_options["vopp"]``) over the defaults, the branch weights'
-    lambda 1 for the true model and the problem's ``learned_lam`` for a learned one, then ``fields``."""
-    lam = 1.0 if model == "true" else problem.spec.learned_lam
-    return VOPPConfig(**{**problem.spec.planner_options.get("vopp", {}), "lam": lam, **fields})
+    """The VOPP configuration ``voila evaluate --model MODEL`` plans ``problem`` with (its
+    ``planner_config_options`` and ``likelihood_temperature``), then ``fields``."""
+    from voila.experiments.evaluate import EvaluationConfig, likelihood_temperature, planner_config_options
+
+    run = EvaluationConfig(planner="vopp", model=model)
+    return VOPPConfig(**{**planner_config_options(problem, run), "lam": likelihood_temperature(problem, run), **fields})
 
 
 def run(args) -> None:

@@ -23,7 +23,7 @@ Belief nodes:
   float32: the reference's likelihood context (``WorldModel.likelihood_context``; C = 0 for a
   model without one); both valid where ``observed [Nb]`` bool, set when a simulation first joins
   the branch (a branch never joined needs no observation).
-- ``scratch [Nb]`` int64: work space of the backup and of the resampling (which position stands for a node).
+- ``scratch [Nb]`` int64: work space of :meth:`BeliefTree.representatives` (which position stands for a node).
 - ``psi [Nb, A]``: preferences Psi(b, a); entries of unexpanded actions hold the prior.
 - ``psi_set [Nb, A]`` (0/1 in the search dtype): 1 where ``psi`` holds a value of the PORPP update
   (the action was expanded at the node's last backup), 0 where the action has never been updated;
@@ -191,6 +191,15 @@ class BeliefTree:
             t["state"][rows] = state
         self.num_nodes += n
         return rows
+
+    def representatives(self, nodes: torch.Tensor) -> torch.Tensor:
+        """Which positions of ``nodes [M]`` (belief-node ids, with repeats) stand for their node,
+        one per distinct node: the position that wins a scatter to the node's ``scratch`` cell (no
+        sort needed): ``-> [M]`` bool."""
+        position = torch.arange(nodes.shape[0], device=nodes.device)
+        scratch = self.tables["scratch"]
+        scratch.index_copy_(0, nodes, position)
+        return scratch.index_select(0, nodes) == position
 
     def move_child_blocks(self, actions: torch.Tensor, needed: torch.Tensor) -> None:
         """Give action nodes ``actions [G]`` (distinct flat ids) blocks of at least ``needed [G]``

@@ -587,7 +587,8 @@ class VOPP(Planner):
         num, k = joins.numel(), cfg.num_candidates
         device, generator = joins.device, self._generator
         rows = torch.arange(num, device=device)
-        self._observe_branches(branch, actions, rows)
+        first_joiner = tree.representatives(branch)  # one joiner per distinct branch
+        self._observe_branches(branch, actions, first_joiner)
         offsets = torch.rand(num, k - 2, generator=generator, device=device, dtype=torch.float64) * group_size[:, None]
         mates = (group_start[:, None] + offsets.long()).clamp(max=successors.shape[0] - 1)
         candidates = torch.cat(
@@ -620,14 +621,11 @@ class VOPP(Planner):
         uniform = torch.rand(num, k, generator=generator, device=device, dtype=cfg.dtype)
         choice = torch.argmax(log_weight - torch.log(-torch.log(uniform)), dim=1)
         drawn = candidates[rows, choice]
-        if not self._context_dim:
-            tree["state"].index_copy_(0, branch, drawn)  # duplicates: one joiner's draw per branch stays
-        else:  # the state and its context of the same joiner: the one that wins a scatter to the scratch cell
-            scratch = tree["scratch"]
-            scratch.index_copy_(0, branch, rows)
-            keep = torch.nonzero(scratch.index_select(0, branch) == rows).squeeze(1)
-            kept = branch.index_select(0, keep)
-            tree["state"].index_copy_(0, kept, drawn.index_select(0, keep))
+        # The branch's new reference: one joiner's draw per branch, its state and its context together.
+        keep = torch.nonzero(first_joiner).squeeze(1)
+        kept = branch.index_select(0, keep)
+        tree["state"].index_copy_(0, kept, drawn.index_select(0, keep))
+        if self._context_dim:
             tree["context"].index_copy_(0, kept, candidate_contexts[rows, choice].index_select(0, keep))
         return drawn
 
@@ -643,18 +641,15 @@ class VOPP(Planner):
             successors.index_select(0, distinct), actions.index_select(0, distinct)))
         return contexts
 
-    def _observe_branches(self, branch: torch.Tensor, actions: torch.Tensor, rows: torch.Tensor) -> None:
+    def _observe_branches(self, branch: torch.Tensor, actions: torch.Tensor, representative: torch.Tensor) -> None:
         """Draw the observation x ~ Z(s', a) of each branch in ``branch [J]`` (with repeats;
-        ``actions [J]`` the actions they hang under, ``rows [J]`` = 0 .. J - 1) that has none yet,
-        from the state that opened it (still its reference: only joins move it), and that state's
-        likelihood context where the model has one; once per distinct branch (the position that
-        wins a scatter to its scratch cell). A branch's observation depends on its opening state
-        alone, so drawing it at the first join instead of at the opening is the same draw."""
+        ``actions [J]`` the actions they hang under, ``representative [J]`` bool one position per
+        distinct branch, :meth:`BeliefTree.representatives`) that has none yet, from the state that
+        opened it (still its reference: only joins move it), and that state's likelihood context
+        where the model has one. A branch's observation depends on its opening state alone, so
+        drawing it at the first join instead of at the opening is the same draw."""
         tree = self.tree
-        scratch = tree["scratch"]
-        scratch.index_copy_(0, branch, rows)
-        first = (scratch.index_select(0, branch) == rows) & ~tree["observed"].index_select(0, branch)
-        pick = torch.nonzero(first).squeeze(1)
+        pick = torch.nonzero(representative & ~tree["observed"].index_select(0, branch)).squeeze(1)
         if pick.numel():
             new, new_actions = branch.index_select(0, pick), actions.index_select(0, pick)
             states = tree["state"].index_select(0, new)
@@ -728,12 +723,8 @@ class VOPP(Planner):
     def _distinct(self, nodes: torch.Tensor) -> torch.Tensor:
         """The distinct node ids of ``nodes [B]`` other than the sink, in no particular order.
 
-        The position that wins a scatter to a node's scratch cell stands for its duplicates
-        (no sort needed)."""
-        scratch = self.tree["scratch"]
-        position = torch.arange(nodes.shape[0], device=nodes.device)
-        scratch.index_copy_(0, nodes, position)
-        keep = (scratch.index_select(0, nodes) == position) & (nodes != SINK)
+        One position stands for its duplicates (:meth:`BeliefTree.representatives`, no sort needed)."""
+        keep = self.tree.representatives(nodes) & (nodes != SINK)
         return nodes.index_select(0, torch.nonzero(keep).squeeze(1))
 
 

@@ -72,6 +72,17 @@ def test_demo_train_runs_the_short_pipeline_on_its_embedded_default(monkeypatch,
     assert "voila experiment floor-positioning" in capsys.readouterr().out  # where the full run is
 
 
+def test_experiment_draws_its_figures_unless_told_not_to(monkeypatch, tmp_path):
+    from voila.cli import main
+
+    seen = []
+    monkeypatch.setattr("voila.commands.experiment.run_experiment",
+                        lambda cfg, out, runner=None: seen.append(cfg) or {"markdown": ""})
+    for extra in ([], ["--no-figures"]):
+        assert main(["experiment", "floor-positioning", "--out", str(tmp_path), *extra]) == 0
+    assert [cfg.figures for cfg in seen] == [True, False]
+
+
 @pytest.mark.filterwarnings("ignore")
 def test_demo_on_the_shipped_model_writes_its_table_figure_and_how_to_train(tmp_path, capsys):
     from voila.cli import main

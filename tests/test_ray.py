@@ -180,7 +180,8 @@ def test_experiment_on_ray_gives_the_local_experiment_s_evaluations(cluster, tmp
                                     "observation_diffusion", "observation_distilled", "likelihood"]}
                       | {"distill_ode_steps": 3, "distill_targets_per_row": 1})
     cfg = ExperimentConfig(transitions=2000, episodes=1, variant_episodes=1, num_particles=100, planner="greedy",
-                           planning_time_s=0.01, train_override=tiny)  # greedy: seeded, and blind to the clock
+                           planning_time_s=0.01, train_override=tiny,  # greedy: seeded, and blind to the clock
+                           figures=False)  # test_experiment.py draws them
     local = run_experiment(cfg, tmp_path / "local")
     shutil.copytree(tmp_path / "local" / "data", tmp_path / "ray" / "data")  # the same data and model:
     shutil.copytree(tmp_path / "local" / "model", tmp_path / "ray" / "model")  # only the evaluations run
@@ -190,3 +191,4 @@ def test_experiment_on_ray_gives_the_local_experiment_s_evaluations(cluster, tmp
         assert untimed(on_ray["splits"]["default"][model]) == untimed(local["splits"]["default"][model])
         assert untimed(on_ray["variants"]["swapped goals"][model]) == untimed(local["variants"]["swapped goals"][model])
     assert (tmp_path / "ray" / "results.md").read_text().split("\n")[0] == "floor-positioning"
+    assert not list((tmp_path / "ray").glob("*.png")) and not list((tmp_path / "local").glob("*.png"))

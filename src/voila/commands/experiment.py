@@ -40,6 +40,8 @@ def add_experiment_options(parser, defaults: ExperimentConfig) -> None:
                         help="a field of the SIR filter's FilterConfig, e.g. roughening=0.1; repeatable")
     parser.add_argument("--train-override", default=defaults.train_override,
                         help='JSON merged into the training profile, e.g. \'{"likelihood": {"steps": 100}}\'')
+    parser.add_argument("--no-figures", dest="figures", action="store_false", default=defaults.figures,
+                        help="skip the figures (the belief-evolution figure replays a test run): tables only")
 
 
 def config_from(args, problem: str) -> ExperimentConfig:
@@ -70,4 +72,5 @@ def run(args) -> None:
     results = run_experiment(config_from(args, args.problem), args.out, runner=episode_runner(args))
     print(results["markdown"])
     figures = sorted(path.name for path in Path(args.out).glob("*.png"))
-    print(f"results in {args.out}/results.json, results.csv, results.md; figures {', '.join(figures)}")
+    print(f"results in {args.out}/results.json, results.csv, results.md"
+          + (f"; figures {', '.join(figures)}" if figures else ""))

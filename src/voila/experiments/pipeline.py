@@ -54,6 +54,7 @@ class ExperimentConfig:
     planner_options: tuple[tuple[str, object], ...] = ()  # planner config fields over the problem's defaults
     filter_options: tuple[tuple[str, object], ...] = ()  # FilterConfig fields over the problem's defaults
     train_override: str = ""  # JSON merged into the training profile, e.g. '{"likelihood": {"steps": 100}}'
+    figures: bool = True  # draw the figures (belief evolution, learning curves, image observations); False: tables only
 
 
 def _dataset(cfg: ExperimentConfig, directory: Path):
@@ -164,6 +165,19 @@ def _eval_name(split: str, kind: str) -> str:
     return f"eval_{kind}.json" if split == "default" else f"eval_{split}_{kind}.json"
 
 
+def _draw_figures(cfg: ExperimentConfig, problem_spec, first, model_dir: Path, learned, out: Path) -> None:
+    """One learned-model episode with its particles (and one in each world the model was not
+    trained in), the training losses, and where the observations are images a strip of them."""
+    belief_figure(cfg, first, str(model_dir), learned, out / "belief_evolution.png",
+                  title=f"{cfg.problem}, learned model ({cfg.profile}), test run 0")
+    for split in _other_world_splits(problem_spec):
+        belief_figure(cfg, make(cfg.problem, split=split), str(model_dir), learned, out / f"belief_evolution_{split}.png",
+                      title=f"{cfg.problem}, split {split}, learned model ({cfg.profile}), test run 0")
+    plot_learning_curves(model_dir, out / "learning_curves.png")
+    if problem_spec.image:
+        plot_observation_strip(cfg.problem, out / "observations.png", seed=cfg.seed)
+
+
 def run_experiment(cfg: ExperimentConfig, out: str | Path, runner=None) -> dict:
     """collect -> train -> evaluate learned and true models per evaluation split (and on each
     task variant; all their episodes at once, here or on ``runner``, see
@@ -231,15 +245,8 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, runner=None) -> dict:
         sections.append((f"variant {variant_name}", f"Task variant ({variant_name}: {options}), "
                          f"{cfg.variant_episodes} test runs\n\n{md}", None))
 
-    # figures: one learned-model episode with its particles, the training losses, image observations
-    belief_figure(cfg, first, str(model_dir), learned, out / "belief_evolution.png",
-                  title=f"{cfg.problem}, learned model ({cfg.profile}), test run 0")
-    for split in _other_world_splits(problem_spec):  # and one in each world the model was not trained in
-        belief_figure(cfg, make(cfg.problem, split=split), str(model_dir), learned, out / f"belief_evolution_{split}.png",
-                      title=f"{cfg.problem}, split {split}, learned model ({cfg.profile}), test run 0")
-    plot_learning_curves(model_dir, out / "learning_curves.png")
-    if problem_spec.image:
-        plot_observation_strip(cfg.problem, out / "observations.png", seed=cfg.seed)
+    if cfg.figures:
+        _draw_figures(cfg, problem_spec, first, model_dir, learned, out)
 
     md = f"{cfg.problem}\n\n" + "\n\n".join(text for _, text, _ in sections) + "\n"
     strip = lambda e: {k: v for k, v in e.items() if k != "per_episode"}  # noqa: E731

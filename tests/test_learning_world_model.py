@@ -286,6 +286,45 @@ def test_fit_keeps_an_exponential_moving_average_of_the_weights_through_a_resume
         fit("c", make(), lambda i, gen: torch.zeros(()), 256, dataclasses.replace(cfg, ema=1.0), tmp_path / "bad")
 
 
+
+def test_keep_best_saves_the_weights_of_the_lowest_held_out_loss_through_a_resume(tmp_path):
+    """Training pulls w to 1, the held-out loss is lowest at w = 0.5: the saved w is the logged w
+    nearest 0.5, not the last one; a run interrupted after that row resumes to the same weights."""
+    cfg = ComponentConfig(width=1, num_layers=1, steps=60, batch_size=4, lr=0.05, warmup_steps=1, keep_best=True)
+
+    def run(directory, interrupt_at=None, keep_best=True):
+        module = torch.nn.Linear(1, 1, bias=False)
+        torch.nn.init.zeros_(module.weight)
+        seen, calls = [], {"n": 0}
+
+        def loss(i, gen):
+            calls["n"] += 1
+            if calls["n"] == interrupt_at:
+                raise KeyboardInterrupt
+            return (module.weight[0, 0] - 1.0) ** 2
+
+        def heldout(gen):
+            seen.append(float(module.weight[0, 0]))
+            return (module.weight[0, 0] - 0.5) ** 2
+
+        fit("w", module, loss, 8, dataclasses.replace(cfg, keep_best=keep_best), directory, log_every=1,
+            heldout=heldout, checkpoint_every_s=0.0)
+        return float(module.weight[0, 0]), seen
+
+    best, seen = run(tmp_path / "best")
+    last, _ = run(tmp_path / "last", keep_best=False)
+    assert last > 0.9 and min(seen, key=lambda w: abs(w - 0.5)) == best and abs(best - 0.5) < 0.05
+    summary = json.loads((tmp_path / "best" / "w.json").read_text())["training"]
+    assert summary["best_heldout_loss"] == pytest.approx((best - 0.5) ** 2)
+    stop = next(i for i, w in enumerate(seen) if w > 0.8) + 1  # interrupted well after the best row
+    with pytest.raises(KeyboardInterrupt):
+        run(tmp_path / "resumed", interrupt_at=stop)
+    resumed, _ = run(tmp_path / "resumed")
+    assert resumed == best
+    with pytest.raises(ValueError, match="keep_best needs held-out rows"):
+        fit("w", torch.nn.Linear(1, 1), lambda i, gen: torch.zeros(()), 8, cfg, tmp_path / "none")
+
+
 # --- image observations (no registered image problem yet: a synthetic one) -----------------------
 
 

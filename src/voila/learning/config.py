@@ -44,6 +44,7 @@ class ComponentConfig:
     grad_clip: float = 1.0  # max global gradient norm
     amp: bool = False  # bfloat16 autocast on the training device (AMX on recent Intel CPUs); weights stay float32
     ema: float = 0.0  # decay of an exponential moving average of the weights, kept and saved in their place (0: the last step's weights)
+    keep_best: bool = False  # early stopping: save the weights of the lowest held-out loss among the log rows instead of the last step's
 
 
 MEAN_LOSSES = ("l2", "l1")  # mu's fits: least squares (conditional mean), least absolute deviations (conditional median)

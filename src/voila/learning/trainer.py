@@ -111,7 +111,10 @@ def fit(
     tensors ``loss_fn`` indexes must live there too), under bfloat16 autocast for that device
     type when ``cfg.amp``. With ``cfg.ema`` > 0 an exponential moving average of the weights is
     kept (and checkpointed) beside them and saved in their place at the end (the logged held-out
-    losses are the current weights'). Saves ``NAME.safetensors`` / ``NAME.json`` (with ``meta``) at the end.
+    losses are the current weights'). With ``cfg.keep_best`` (and ``heldout``) the weights of the
+    lowest held-out loss among the log rows are kept (and checkpointed) and saved instead of the
+    last step's: early stopping for a network that fits its training rows more closely than new
+    ones. Saves ``NAME.safetensors`` / ``NAME.json`` (with ``meta``) at the end.
     """
     directory = Path(directory)
     ckpt = directory / "checkpoints" / f"{name}.ckpt.safetensors"
@@ -122,6 +125,11 @@ def fit(
     if not 0.0 <= cfg.ema < 1.0:
         raise ValueError(f"{name}: ema must be in [0, 1), got {cfg.ema}")
     averaged = [p.detach().clone() for p in params] if cfg.ema > 0 else []  # the EMA of params
+    if cfg.keep_best and heldout is None:
+        raise ValueError(f"{name}: keep_best needs held-out rows (holdout_fraction > 0)")
+    if cfg.keep_best and cfg.ema > 0:
+        raise ValueError(f"{name}: keep_best and ema are exclusive (the held-out losses are the current weights')")
+    best = {"loss": math.inf, "step": 0, "state": None}  # keep_best: the lowest held-out loss so far and its weights
     start, elapsed_before = 0, 0.0
     if ckpt.is_file():
         tensors, info = read_tensors(ckpt)
@@ -131,6 +139,9 @@ def fit(
         unflatten_optimizer(opt, "opt", tensors, opt.state_dict()["param_groups"])
         for i, average in enumerate(averaged):
             average.copy_(tensors[f"ema.{i}"])
+        if "best_loss" in info:
+            best.update(loss=float(info["best_loss"]), step=int(info["best_step"]),
+                        state={k[len("best."):]: v for k, v in tensors.items() if k.startswith("best.")})
         start, elapsed_before = int(info["step"]), float(info["elapsed_s"])
         rows = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()] if log_path.exists() else []
         log_path.write_text("".join(json.dumps(r) + "\n" for r in rows if r["step"] <= start))
@@ -141,7 +152,11 @@ def fit(
         tensors = {f"model.{k}": v for k, v in module.state_dict().items()}
         tensors.update(flatten_optimizer(opt, "opt")[0])
         tensors.update({f"ema.{i}": average for i, average in enumerate(averaged)})
-        write_tensors(ckpt, tensors, metadata={"step": step, "elapsed_s": elapsed, "component": name})
+        metadata = {"step": step, "elapsed_s": elapsed, "component": name}
+        if best["state"] is not None:
+            tensors.update({f"best.{k}": v for k, v in best["state"].items()})
+            metadata.update(best_loss=best["loss"], best_step=best["step"])
+        write_tensors(ckpt, tensors, metadata=metadata)
 
     module.train()
     device = next(module.parameters()).device
@@ -180,6 +195,9 @@ def fit(
                        "elapsed_s": round(elapsed, 3)}
                 if heldout is not None:
                     row["heldout_loss"] = _heldout_loss(module, heldout, device, cfg.amp, seed)
+                    if cfg.keep_best and row["heldout_loss"] < best["loss"]:
+                        best.update(loss=row["heldout_loss"], step=step + 1,
+                                    state={k: v.detach().clone() for k, v in module.state_dict().items()})
                 log.write(json.dumps(row) + "\n")
                 log.flush()
                 bar.set_postfix(loss=f"{running:.4g}")
@@ -190,10 +208,14 @@ def fit(
     with torch.no_grad():
         for param, average in zip(params, averaged):  # the average replaces the last step's weights
             param.copy_(average)
+    if best["state"] is not None:  # keep_best: the lowest held-out loss's weights replace the last step's
+        module.load_state_dict(best["state"])
     module.eval()
     elapsed = elapsed_before + time.perf_counter() - t0
     summary = {"component": name, "steps": cfg.steps, "train_time_s": round(elapsed, 3),
                "final_loss_ema": running}
+    if cfg.keep_best:
+        summary.update(best_heldout_loss=best["loss"], best_step=best["step"])
     save_component(directory, name, module, {**(meta or {}), "training": summary})
     if ckpt.exists():
         ckpt.unlink()

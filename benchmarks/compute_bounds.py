@@ -36,6 +36,7 @@ from rsac_speed import random_episode_buffer  # noqa: E402
 
 from voila.baselines import RSACAgent, RSACConfig  # noqa: E402
 from voila.baselines.vts.training import VTSTrainConfig, VTSTrainer  # noqa: E402
+from voila.learning.io import write_json  # noqa: E402
 from voila.problems import make  # noqa: E402
 
 
@@ -141,11 +142,9 @@ def main() -> None:
     out = {"problem": args.problem, "threads": torch.get_num_threads(),
            "cpu_capability": torch.backends.cpu.get_cpu_capability(), "peak_gflops": round(peak, 1),
            "recurrent_sac": rsac_bounds(problem, peak, args.runs), "vts": vts_bounds(problem, peak, args.runs)}
-    text = json.dumps(out, indent=1)
-    print(text)
+    print(json.dumps(out, indent=1))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
+        write_json(args.json, out)
 
 
 if __name__ == "__main__":

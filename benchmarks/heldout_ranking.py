@@ -39,6 +39,11 @@ def main() -> None:
     meta = json.loads((Path(args.model) / "model.json").read_text())
     train_cfg = meta["train_config"]
     data = load_dataset(args.data)
+    trained_on = meta.get("dataset_header", {})
+    if data.header.get("problem") != meta["problem"] or any(
+            trained_on.get(k) not in (None, data.header.get(k)) for k in ("sha256", "seed", "num_transitions")):
+        raise SystemExit(f"{args.data} is not the dataset {args.model} was trained on ({meta.get('dataset_dir')}, "
+                         f"problem {meta['problem']}): its held-out rows would not be held out; pass that dataset")
     _, held = data.split(train_cfg["holdout_fraction"], train_cfg["seed"])
     problem = make(meta["problem"], split=data.header.get("split") or spec(meta["problem"]).data_split)
     scorers = {"learned": model, "exact": problem.simulator}

@@ -323,6 +323,10 @@ def test_keep_best_saves_the_weights_of_the_lowest_held_out_loss_through_a_resum
     assert resumed == best
     with pytest.raises(ValueError, match="keep_best needs held-out rows"):
         fit("w", torch.nn.Linear(1, 1), lambda i, gen: torch.zeros(()), 8, cfg, tmp_path / "none")
+    nan_module = torch.nn.Linear(1, 1)
+    with pytest.raises(FloatingPointError, match="no finite held-out loss"):
+        fit("w", nan_module, lambda i, gen: nan_module.weight.sum() ** 2, 8, cfg, tmp_path / "nan",
+            heldout=lambda gen: torch.tensor(float("nan")))
 
 
 # --- image observations (no registered image problem yet: a synthetic one) -----------------------

@@ -208,6 +208,9 @@ def fit(
     with torch.no_grad():
         for param, average in zip(params, averaged):  # the average replaces the last step's weights
             param.copy_(average)
+    if cfg.keep_best and best["state"] is None:
+        raise FloatingPointError(f"{name}: keep_best found no finite held-out loss in its log rows; check the held-out "
+                                 "rows for NaN or infinite values")
     if best["state"] is not None:  # keep_best: the lowest held-out loss's weights replace the last step's
         module.load_state_dict(best["state"])
     module.eval()

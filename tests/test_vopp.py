@@ -366,29 +366,42 @@ def test_floor_positioning_plan_reports_search_numbers():
 
 
 @pytest.mark.parametrize("leaf_estimate", ["min", "mean"])
-def test_a_reset_tree_hands_out_empty_rows(leaf_estimate):
-    """Rows are cleared when the tree is reset (not when they are handed out): after a plan that
-    grew the tables, every row but the sink's and the root's is empty again, the root too."""
-    from voila.planning.tree import CLEARED
+def test_the_tree_hands_out_empty_rows(leaf_estimate, monkeypatch):
+    """Rows are cleared just before they are handed out (never all at once): whatever the rows
+    held before (a used tree, memory never cleared), every row :meth:`new_nodes` hands out is
+    empty, through growth in the descent, a reset and a doubling at the reset."""
+    from voila.planning import tree as tree_module
+    from voila.planning.tree import CLEARED, BeliefTree
 
-    problem = voila.make("floor-positioning")
-    config = voila.VOPPConfig(num_parallel_sims=256, min_parallel_sims=256, max_parallel_sims=256, max_depth=6,
-                              simulations=256 * 6, leaf_estimate=leaf_estimate)
-    planner = voila.VOPP(problem.task, problem.true_model, config)
-    start_capacity = planner.tree.capacity
-    planner.plan(problem.initial_belief(200, generator=torch.Generator().manual_seed(0)), 30.0)
-    tree = planner.tree
-    assert tree.capacity > start_capacity and tree.num_nodes > start_capacity  # the tables grew
-    capacity, half_full = tree.capacity, tree.num_nodes > tree.capacity // 2
-    tree.reset()
-    # a tree that filled more than half of the tables doubles them at the reset (not mid-plan)
-    assert tree.capacity == (2 * capacity if half_full else capacity) and tree.num_nodes == 2
-    for name in CLEARED:
-        assert not tree[name][1:].any(), name
+    monkeypatch.setattr(tree_module, "CLEAR_CHUNK", 16)
     empty_leaf = torch.inf if leaf_estimate == "min" else 0.0
-    assert (tree["leaf_total"][1:] == empty_leaf).all()
-    tree.reset()  # two nodes: the tables stay
-    assert tree.capacity == (2 * capacity if half_full else capacity)
+    tree = BeliefTree(9, 2, (4,), torch.float32, torch.float32, torch.device("cpu"), capacity=64,
+                      leaf_estimate=leaf_estimate)
+    for table in tree.tables.values():  # rows not cleared yet hold garbage
+        table[tree._clean_end :] = 7
+
+    def hand_out_and_check(n):
+        rows = tree.new_nodes(n, parent=torch.zeros(n, dtype=torch.long))
+        for name in CLEARED:
+            assert not tree[name][rows].any(), name
+        assert (tree["leaf_total"][rows] == empty_leaf).all()
+        for name in CLEARED:  # the rows are then used
+            tree[name][rows] = 3
+        tree["leaf_total"][rows] = 3
+
+    for n in (5, 30, 100):  # within the first chunk, past it, past the capacity (the tables double)
+        hand_out_and_check(n)
+    assert tree.capacity == 256 and tree.num_nodes == 137
+    tree.reset()  # more than half full: doubled, empty
+    assert tree.capacity == 512 and tree.num_nodes == 2
+    for table in tree.tables.values():
+        table[tree._clean_end :] = 7
+    for n in (40, 60):
+        hand_out_and_check(n)
+    tree.reset()  # less than half full: the same tables, the used rows cleared
+    assert tree.capacity == 512 and tree.num_nodes == 2
+    for n in (90, 200):
+        hand_out_and_check(n)
 
 
 def floor_positioning_tree(config: voila.VOPPConfig, seed: int):

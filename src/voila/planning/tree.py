@@ -62,6 +62,7 @@ CLEARED = (  # the tables an empty node holds zeros in (and leaf_total: +inf or 
     "action_visits", "action_return", "num_children", "child_start", "child_capacity",
 )
 ORDER_POOL = 1 << 16  # random action orders drawn once per tree (fewer for very many actions), one per new node
+CLEAR_CHUNK = 1 << 15  # rows cleared at a time, ahead of the rows handed out
 
 
 class BeliefTree:
@@ -107,7 +108,8 @@ class BeliefTree:
             "child_capacity": (a, i64),
         }
         self.tables = {k: torch.empty((capacity, *s), dtype=t, device=device) for k, (s, t) in specs.items()}
-        self.num_nodes = capacity  # every row counts as used until the first reset clears them
+        self.num_nodes = 0
+        self._clean_end = 0  # rows num_nodes .. _clean_end are empty; rows from _clean_end on are not cleared yet
         self.child_pool = torch.empty(4 * capacity, dtype=i64, device=device)
         pool = min(ORDER_POOL, max(1024, (1 << 22) // num_actions))  # at most ~4M entries
         keys = torch.rand(pool, num_actions, generator=generator, device=device)
@@ -128,15 +130,16 @@ class BeliefTree:
     def reset(self, generator: torch.Generator | None = None) -> None:
         """Empty the tree (keeping its buffers): only the sink and a fresh root remain.
 
-        The rows the last tree used are cleared here, one pass per table (rows beyond them are
-        still clear), so that :meth:`new_nodes` hands out rows that are already empty. Where the
-        last tree filled more than half of the tables (or of the child pool), they are doubled
-        here, empty, rather than grown by copying in the middle of the next plan's descent, where
-        allocating and clearing a million rows stalls a level by a few hundred milliseconds."""
+        The rows the last tree used are cleared here, one pass per table; rows are otherwise cleared
+        in chunks of ``CLEAR_CHUNK`` just ahead of the rows :meth:`new_nodes` hands out, so that rows
+        are never cleared before they are needed (a table's memory is first touched then: clearing a
+        whole doubled table at once stalled a plan by up to 0.65 s). Where the last tree filled more
+        than half of the tables (or of the child pool), they are doubled here, empty, rather than
+        grown by copying in the middle of the next plan's descent."""
         if self.num_nodes > self.capacity // 2:
             self.tables = {k: torch.empty((2 * t.shape[0], *t.shape[1:]), dtype=t.dtype, device=t.device)
                            for k, t in self.tables.items()}
-            self.num_nodes = self.capacity  # every row to be cleared
+            self.num_nodes = self._clean_end = 0  # fresh tables: cleared as their rows are handed out
         if self.pool_used > self.child_pool.numel() // 2:
             self.child_pool = torch.empty(2 * self.child_pool.numel(), dtype=torch.long, device=self.device)
         self._empty(generator)
@@ -144,6 +147,7 @@ class BeliefTree:
     def _empty(self, generator: torch.Generator | None) -> None:
         """Clear the rows in use and start the sink and a fresh root."""
         self._clear(slice(0, self.num_nodes))
+        self._clean_end = max(self._clean_end, self.num_nodes)
         self.num_nodes = 0
         self.pool_used = 0
         self.new_nodes(2, parent=torch.zeros(2, dtype=torch.long, device=self.device), generator=generator)
@@ -156,17 +160,21 @@ class BeliefTree:
         self.tables["leaf_total"][rows].fill_(torch.inf if self.leaf_mode == "min" else 0.0)
 
     def reserve(self, rows: int) -> None:
-        """Make room for ``rows`` more belief nodes (doubling the tables as needed)."""
+        """Make room for ``rows`` more belief nodes, empty: the tables doubled as needed (the rows
+        in use copied over) and the rows to be handed out cleared (with a chunk beyond)."""
         needed, capacity = self.num_nodes + rows, self.capacity
-        if needed <= capacity:
-            return
-        while capacity < needed:
-            capacity *= 2
-        for name, old in self.tables.items():
-            new = torch.empty((capacity, *old.shape[1:]), dtype=old.dtype, device=old.device)
-            new[: self.num_nodes].copy_(old[: self.num_nodes])
-            self.tables[name] = new
-        self._clear(slice(self.num_nodes, capacity))
+        if needed > capacity:
+            while capacity < needed:
+                capacity *= 2
+            for name, old in self.tables.items():
+                new = torch.empty((capacity, *old.shape[1:]), dtype=old.dtype, device=old.device)
+                new[: self.num_nodes].copy_(old[: self.num_nodes])
+                self.tables[name] = new
+            self._clean_end = self.num_nodes
+        if needed > self._clean_end:
+            end = min(capacity, max(needed, self._clean_end + CLEAR_CHUNK))
+            self._clear(slice(self._clean_end, end))
+            self._clean_end = end
 
     def new_nodes(
         self,
@@ -177,7 +185,7 @@ class BeliefTree:
     ) -> slice:
         """Append ``n`` empty belief nodes under action nodes ``parent [n]`` (flat ids); returns
         their rows. ``state [n, S]``: the successor states that open the branches (unset for the
-        sink and the root); their observations are drawn later (``observed`` 0). The rows are already empty
+        sink and the root); their observations are drawn later (``observed`` 0). The rows are empty
         (:meth:`reset`, :meth:`reserve`): a new node's preferences are all 0, the uniform reference
         policy until its first backup writes the prior.
         """

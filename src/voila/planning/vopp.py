@@ -119,6 +119,7 @@ from voila.pomdp import Task, WorldModel, unchecked
 
 MIN_LEVELS = 3  # a batch is cut to what lets this many descent levels fit in the time left
 LEVEL_MARGIN = 1.5  # a level is started only if 1.5x its estimated cost fits before the deadline
+INITIAL_TREE_ROWS = 1 << 20  # belief nodes the tree is first allocated for (rows are cleared, and so touched, only as they are used): a second's plan on a cheap model fits without growing in its descent
 
 
 @dataclass(frozen=True)
@@ -395,7 +396,7 @@ class VOPP(Planner):
             with unchecked():
                 obs_dtype = wm.sample_latents(probe, probe_action).dtype
                 self._context_dim = wm.likelihood_context(probe, probe_action).shape[1]
-            capacity = 4 * max(self.config.num_parallel_sims, self.config.max_parallel_sims)
+            capacity = max(4 * max(self.config.num_parallel_sims, self.config.max_parallel_sims), INITIAL_TREE_ROWS)
             self._generator = torch.Generator(device).manual_seed(self.config.seed)
             self.tree = BeliefTree(
                 self.num_actions, wm.state_dim, wm.latent_shape, obs_dtype, self.config.dtype, device, capacity,

@@ -6,7 +6,9 @@ For each budget and model (the problem's true model and the shipped learned one,
 DIR``), ``--episodes`` episodes of ``--steps`` steps at the defaults of ``voila evaluate`` (one
 torch thread); prints JSON with, per (model, budget), the mean and the worst ``time_s / budget``
 of the plans (``time_s`` as the planner reports it: from the call to the action) and the first
-plan's (a fresh planner's, in a fresh process for the first budget).
+plan's (a fresh planner's, in a fresh process for the first budget), and the search's rate at each
+step of an episode (``sim_steps_per_s_by_step``, the mean over the episodes: a fresh planner's
+first plans should search as fast as its later ones).
 """
 
 import argparse
@@ -37,17 +39,20 @@ def main() -> None:
     report = {"problem": args.problem, "cpu_capability": torch.backends.cpu.get_cpu_capability(), "runs": {}}
     for budget in (float(b) for b in args.budgets.split(",")):
         for name, world_model in models.items():
-            times = []
+            times, rates = [], []
             for seed in range(args.episodes):
                 planner = voila.make_planner("vopp", problem.task, world_model, seed=seed)
                 belief = problem.initial_belief(5000, generator=torch.Generator().manual_seed(seed + 2))
                 result = voila.run_episode(problem, planner, world_model, belief, planning_time_s=budget, seed=seed,
                                            max_steps=args.steps)
                 times += [step.planner_info["time_s"] for step in result.steps]
+                rates.append([step.planner_info["sim_steps"] / step.planner_info["time_s"] for step in result.steps])
             report["runs"][f"{name}@{budget}"] = {
                 "model": name, "budget_s": budget, "plans": len(times),
                 "mean_over_budget": statistics.fmean(times) / budget, "worst_over_budget": max(times) / budget,
                 "first_over_budget": times[0] / budget,
+                "sim_steps_per_s_by_step": [statistics.fmean(r[i] for r in rates if len(r) > i)
+                                            for i in range(max(map(len, rates)))],
             }
     text = json.dumps(report, indent=2)
     print(text)

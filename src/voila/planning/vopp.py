@@ -238,7 +238,8 @@ class VOPP(Planner):
             self._workers = parallel.worker_pool(task, world_model, config.num_workers)
             self._worker_key = parallel.register_planner(self, self._workers)
         else:  # the tree's tables are allocated, and the model's cost first measured, outside any plan's budget
-            self._prepare(torch.device(config.device or "cpu"))
+            with torch.inference_mode():
+                self._prepare(torch.device(config.device or "cpu"))
             self._fresh_tree = True
             self._measure_model(torch.device(config.device or "cpu"))
 
@@ -252,13 +253,16 @@ class VOPP(Planner):
         device = torch.device(cfg.device) if cfg.device is not None else belief.particles.device
         if belief.particles.device != device:
             belief = belief.to(device)
-        tree = self._prepare(device)
         deadline = start + time_budget_s if cfg.simulations is None else math.inf  # fixed budget: no deadline
-        sims_per_iteration = self._batch(deadline, 0, 0)
-        iterations = simulations = 0
-        sim_steps = torch.zeros((), dtype=torch.long, device=device)
-        deepest = 0
-        with torch.no_grad(), unchecked():
+        # Inference mode: no autograd bookkeeping (version counters, views) on the search's many
+        # small operations, about a tenth of a tiny operation's cost on CPU. The tree's tables are
+        # inference tensors (allocated in inference mode here and in __init__), written only there.
+        with torch.inference_mode(), unchecked():
+            tree = self._prepare(device)
+            sims_per_iteration = self._batch(deadline, 0, 0)
+            iterations = simulations = 0
+            sim_steps = torch.zeros((), dtype=torch.long, device=device)
+            deepest = 0
             while True:
                 iterations += 1
                 root_states = belief.sample(sims_per_iteration, self._generator).to(cfg.dtype)
@@ -378,7 +382,7 @@ class VOPP(Planner):
         cost more per row, so the estimate errs on the slow side) until the descent times levels."""
         wm = self.world_model
         generator = torch.Generator(device).manual_seed(0)  # its own: no other random stream moves
-        with torch.no_grad(), unchecked():
+        with torch.inference_mode(), unchecked():
             states = self.task.sample_initial_states(rows, generator=generator, device=device).to(self.config.dtype)
             actions = torch.zeros(rows, dtype=torch.long, device=device)
             start = time.perf_counter()

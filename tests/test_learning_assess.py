@@ -268,6 +268,21 @@ def test_twin_calibration_is_zero_for_the_exact_likelihood_and_not_for_a_floor_b
     biased = twin_calibration(FloorBiased(), sim, fp_data, observation_twin, observations=1000, exact=True, seed=0)
     assert biased["pairs"] == exact["pairs"] and biased["sd"] > 0.9  # +-1 by floor, plus the noise
     assert abs(biased["mean"]) < 0.3  # as many lower-floor as upper-floor s'
+    assert exact["expected_sd"] < 1e-5 and exact["expected_abs_p90"] < 1e-5
+    assert biased["expected_sd"] > 0.9 and abs(biased["expected_abs_median"] - 1.0) < 0.5  # a bias of each state
+
+    class NoisyOnLowerFloor(FloorPositioningWorld):
+        """The exact likelihood plus (o_left - mean_left(s')) / sigma on the lower floor: evidence
+        of sd 1 nat per observation between twins that is 0 in expectation."""
+
+        def log_likelihood(self, next_states, actions, observations):
+            residual = (observations[:, 0] - self.observation_means(next_states)[:, 0].to(observations.dtype)) / 0.01
+            return super().log_likelihood(next_states, actions, observations) + (next_states[:, 1] < 0.5) * residual
+
+    noisy = twin_calibration(NoisyOnLowerFloor(), sim, fp_data, observation_twin, observations=1000, exact=True,
+                             seed=0, draws=64)
+    assert noisy["sd"] > 0.8  # one observation's evidence
+    assert noisy["expected_sd"] < 0.3 and noisy["expected_abs_p90"] < 0.35  # its expectation: ~N(0, 1/64)
 
 
 def test_the_fidelity_table_reports_every_measure(fp_data, tmp_path):
@@ -283,11 +298,12 @@ def test_the_fidelity_table_reports_every_measure(fp_data, tmp_path):
     assert set(om) >= {"distilled", "diffusion_3_steps"}
     table = fidelity_table(rep, problem.spec.observation_names)
     for text in ("(left, down, right, up)", "short walls", "middle wall", "free moves within 0.01", "l(s') - l(twin)",
-                 "in sample", "the data's nearest row", "by held training rows within 0.05",
+                 "E_o[l(s') - l(twin)]", "in sample", "the data's nearest row", "by held training rows within 0.05",
                  "f_T draws (the filter's particles", "among 8 candidates, shuffled", "among 8 candidates, nearby 0.025"):
         assert text in table, text
-    # header, f_Z, held moves, in sample, by coverage, free moves, twins, temperatures (filter, shuffled, 3 radii)
-    assert len(table.splitlines()) == 2 + 3 + 2 + 1 + 2 * 2 + 3 + 1 + 1 + 4
+    # header, f_Z, held moves, in sample, by coverage, free moves, twins (one observation, expected), temperatures
+    # (filter, shuffled, 3 radii)
+    assert len(table.splitlines()) == 2 + 3 + 2 + 1 + 2 * 2 + 3 + 2 + 1 + 4
 
 
 def test_terminal_agreement_skips_a_world_with_states_the_model_lacks():

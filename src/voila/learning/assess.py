@@ -539,11 +539,17 @@ def terminal_agreement(model: WorldModel, problem: Problem, transitions: int, se
 
 
 def twin_calibration(scorer: WorldModel, simulator: WorldModel, held: Dataset, twin, observations: int,
-                     exact: bool, seed: int) -> dict:
+                     exact: bool, seed: int, draws: int = 64) -> dict:
     """l(s', a, o) - l(twin(s'), a, o) for held-out (s', a, o), where ``twin`` (``ProblemSpec.observation_twin``)
     maps a state to one that no observation tells apart from it: it should be 0 (a spread is
     evidence the likelihood invents, and the filter accumulates it step after step). With an
-    exact simulator likelihood, only pairs it scores equally on 8 fresh observations are kept."""
+    exact simulator likelihood, only pairs it scores equally on 8 fresh observations are kept.
+
+    ``mean``, ``sd``: over the pairs, on each pair's held-out observation (the evidence of one
+    filter step). ``expected_*``: the expected ratio E_o[l(s', a, o) - l(twin, a, o)] per pair,
+    o ~ Z(s', a) estimated from ``draws`` fresh simulator observations, then its mean, sd, median
+    and 90th percentile of its absolute value over the pairs (the bias that does not average out
+    over steps; ``sd`` is this spread plus the observation noise's)."""
     g = torch.Generator().manual_seed(seed)
     pick = _pick(held, observations, g)
     s2, a, o = held.next_states[pick].double(), held.actions[pick], held.observations[pick]
@@ -558,10 +564,20 @@ def twin_calibration(scorer: WorldModel, simulator: WorldModel, held: Dataset, t
         s2, t, a, o = s2[same], t[same], a[same], o[same]
     if s2.shape[0] < 2:
         return {"pairs": int(s2.shape[0]), "note": "fewer than 2 twin pairs that no observation tells apart"}
+    s2, t = s2.float(), t.float()
     with unchecked():
-        d = (scorer.log_likelihood(s2.float(), a, o) - scorer.log_likelihood(t.float(), a, o)).double()
-    return {"pairs": int(s2.shape[0]), "mean": float(d.mean()), "sd": float(d.std()),
-            "about": "l(s') - l(twin(s')) in nats per observation, over pairs no observation tells apart (ideal: 0, 0)"}
+        d = (scorer.log_likelihood(s2, a, o) - scorer.log_likelihood(t, a, o)).double()
+        expected = torch.zeros_like(d)
+        for _ in range(draws):
+            fresh = simulator.sample_observations(s2, a, generator=g)
+            expected += (scorer.log_likelihood(s2, a, fresh) - scorer.log_likelihood(t, a, fresh)).double()
+    expected /= draws
+    size = expected.abs()
+    return {"pairs": int(s2.shape[0]), "mean": float(d.mean()), "sd": float(d.std()), "draws": draws,
+            "expected_mean": float(expected.mean()), "expected_sd": float(expected.std()),
+            "expected_abs_median": float(size.median()), "expected_abs_p90": float(size.quantile(0.9)),
+            "about": "l(s') - l(twin(s')) in nats per observation, over pairs no observation tells apart (ideal: 0, 0); "
+                     "expected_*: its expectation over fresh observations of s', per pair"}
 
 
 def fidelity_table(report: dict, obs_names: tuple[str, ...] = ()) -> str:
@@ -611,6 +627,10 @@ def fidelity_table(report: dict, obs_names: tuple[str, ...] = ()) -> str:
     if isinstance(cal, dict) and "sd" in cal:
         rows.append(("l", f"l(s') - l(twin) over {cal['pairs']} pairs: mean, sd (nats)",
                      f"{cal['mean']:+.3f}, {cal['sd']:.3f}", "", "0, 0"))
+        rows.append(("l", f"E_o[l(s') - l(twin)] per pair ({cal['draws']} observations each): mean, sd, "
+                          "median and p90 of its size (nats)",
+                     f"{cal['expected_mean']:+.3f}, {cal['expected_sd']:.3f}, {cal['expected_abs_median']:.3f}, "
+                     f"{cal['expected_abs_p90']:.3f}", "", "0, 0, 0, 0"))
 
     def lam(t: dict | None) -> str:
         if not t or t["lam"] is None:

@@ -14,10 +14,12 @@
 
 Both centre the observation samplers on a least-squares mean mu(s', a) (``regression.py``; 8,000
 steps at lr 3e-3) and scale the residual by its robust spread; mu and the observation samplers
-see s' through 128 random Fourier features of scale 0.5 (the transition samplers: 1.5 in the fast
-profile, 3.0 in the paper one).
+see s' through 128 random Fourier features of scale 0.5; the transition samplers see s through 128
+features along the state's axes, up to 1.0 cycles per normalised unit in the fast profile and 16 in
+the paper one.
 Distillation targets come from 25 DDIM steps (10 under-disperse a noise of 1% of the signal).
-Rows where a wall held the state are drawn 10x as often by v_T and f_T. What each choice was
+Rows where a wall held the state are drawn more often by v_T and f_T: 30x in the fast profile,
+10x in the paper one. What each choice was
 worth on FloorPositioning is in the README.
 
 ``voila experiment`` merges a problem's ``ProblemSpec.train_override`` into the profile it runs;
@@ -168,7 +170,7 @@ FAST = TrainConfig(
     observation_fourier_features=128,
     observation_fourier_scale=0.5,
     observation_fourier_layout="gaussian",
-    transition_held_boost=10.0,
+    transition_held_boost=30.0,
 )
 
 PROFILES = {"paper": PAPER, "fast": FAST}

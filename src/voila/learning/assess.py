@@ -538,18 +538,12 @@ def terminal_agreement(model: WorldModel, problem: Problem, transitions: int, se
     return out
 
 
-def twin_calibration(scorer: WorldModel, simulator: WorldModel, held: Dataset, twin, observations: int,
-                     exact: bool, seed: int, draws: int = 64) -> dict:
-    """l(s', a, o) - l(twin(s'), a, o) for held-out (s', a, o), where ``twin`` (``ProblemSpec.observation_twin``)
-    maps a state to one that no observation tells apart from it: it should be 0 (a spread is
-    evidence the likelihood invents, and the filter accumulates it step after step). With an
-    exact simulator likelihood, only pairs it scores equally on 8 fresh observations are kept.
-
-    ``mean``, ``sd``: over the pairs, on each pair's held-out observation (the evidence of one
-    filter step). ``expected_*``: the expected ratio E_o[l(s', a, o) - l(twin, a, o)] per pair,
-    o ~ Z(s', a) estimated from ``draws`` fresh simulator observations, then its mean, sd, median
-    and 90th percentile of its absolute value over the pairs (the bias that does not average out
-    over steps; ``sd`` is this spread plus the observation noise's)."""
+def twin_ratios(scorer: WorldModel, simulator: WorldModel, held: Dataset, twin, observations: int, exact: bool,
+                seed: int, draws: int = 64) -> dict[str, torch.Tensor | None]:
+    """Per held-out pair (s', twin(s')) that no observation tells apart (see :func:`twin_calibration`):
+    ``{"states", "twins" [P, S], "actions" [P], "one" [P]: l(s') - l(twin) on the pair's held-out
+    observation, "expected" [P]: its mean over ``draws`` fresh simulator observations of s'}``
+    (float64 ratios; None, not computed, where fewer than 2 pairs are left)."""
     g = torch.Generator().manual_seed(seed)
     pick = _pick(held, observations, g)
     s2, a, o = held.next_states[pick].double(), held.actions[pick], held.observations[pick]
@@ -562,18 +556,36 @@ def twin_calibration(scorer: WorldModel, simulator: WorldModel, held: Dataset, t
                 diff = simulator.log_likelihood(s2, a, fresh) - simulator.log_likelihood(t, a, fresh)
                 same &= diff.abs() < 1e-6
         s2, t, a, o = s2[same], t[same], a[same], o[same]
-    if s2.shape[0] < 2:
-        return {"pairs": int(s2.shape[0]), "note": "fewer than 2 twin pairs that no observation tells apart"}
     s2, t = s2.float(), t.float()
+    if s2.shape[0] < 2:
+        return {"states": s2, "twins": t, "actions": a, "one": None, "expected": None}
     with unchecked():
-        d = (scorer.log_likelihood(s2, a, o) - scorer.log_likelihood(t, a, o)).double()
-        expected = torch.zeros_like(d)
+        one = (scorer.log_likelihood(s2, a, o) - scorer.log_likelihood(t, a, o)).double()
+        expected = torch.zeros_like(one)
         for _ in range(draws):
             fresh = simulator.sample_observations(s2, a, generator=g)
             expected += (scorer.log_likelihood(s2, a, fresh) - scorer.log_likelihood(t, a, fresh)).double()
-    expected /= draws
+    return {"states": s2, "twins": t, "actions": a, "one": one, "expected": expected / draws}
+
+
+def twin_calibration(scorer: WorldModel, simulator: WorldModel, held: Dataset, twin, observations: int,
+                     exact: bool, seed: int, draws: int = 64) -> dict:
+    """l(s', a, o) - l(twin(s'), a, o) for held-out (s', a, o), where ``twin`` (``ProblemSpec.observation_twin``)
+    maps a state to one that no observation tells apart from it: it should be 0 (a spread is
+    evidence the likelihood invents, and the filter accumulates it step after step). With an
+    exact simulator likelihood, only pairs it scores equally on 8 fresh observations are kept.
+
+    ``mean``, ``sd``: over the pairs, on each pair's held-out observation (the evidence of one
+    filter step). ``expected_*``: the expected ratio E_o[l(s', a, o) - l(twin, a, o)] per pair,
+    o ~ Z(s', a) estimated from ``draws`` fresh simulator observations, then its mean, sd, median
+    and 90th percentile of its absolute value over the pairs (the bias that does not average out
+    over steps; ``sd`` is this spread plus the observation noise's)."""
+    r = twin_ratios(scorer, simulator, held, twin, observations, exact, seed, draws)
+    if r["one"] is None:
+        return {"pairs": int(r["states"].shape[0]), "note": "fewer than 2 twin pairs that no observation tells apart"}
+    d, expected = r["one"], r["expected"]
     size = expected.abs()
-    return {"pairs": int(s2.shape[0]), "mean": float(d.mean()), "sd": float(d.std()), "draws": draws,
+    return {"pairs": int(d.shape[0]), "mean": float(d.mean()), "sd": float(d.std()), "draws": draws,
             "expected_mean": float(expected.mean()), "expected_sd": float(expected.std()),
             "expected_abs_median": float(size.median()), "expected_abs_p90": float(size.quantile(0.9)),
             "about": "l(s') - l(twin(s')) in nats per observation, over pairs no observation tells apart (ideal: 0, 0); "

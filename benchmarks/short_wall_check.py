@@ -3,12 +3,14 @@ and does a robot that starts beside a wall get past it?
 
 1. Leaks: every move of a grid of states in the short walls' bands that one of the short walls
    blocks (``floor_positioning.held_moves``, the set ``voila assess`` checks too); the share of f_T
-   samples that move by more than 2 cm.
+   samples that move by more than 2 cm (``leak``), and per wall (the short walls, the middle wall)
+   by more than 1 cm and 2 cm (``leak_by_wall``). ``--sampler diffusion`` samples the diffusion
+   teacher instead (25 ODE steps), to tell the teacher's leak from the distillation's.
 2. Runs (``--runs-per-start N``): VOPP on the learned model from six states beside a short wall,
    the goal on the other side, the belief concentrated on the true state, at most 45 steps at
    1 s a step; how many reach the goal.
 
-Usage: python benchmarks/short_wall_check.py MODEL_DIR [--runs-per-start 1] [--first-seed 0] [--json PATH]
+Usage: python benchmarks/short_wall_check.py MODEL_DIR [--sampler diffusion] [--runs-per-start 1] [--first-seed 0] [--json PATH]
 """
 
 import argparse
@@ -31,19 +33,24 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("model")
     ap.add_argument("--samples", type=int, default=8, help="f_T samples per blocked move")
+    ap.add_argument("--sampler", choices=("distilled", "diffusion"), default="distilled",
+                    help="f_T, or its diffusion teacher at 25 ODE steps")
     ap.add_argument("--runs-per-start", type=int, default=0)
     ap.add_argument("--first-seed", type=int, default=0, help="the runs' seeds are first-seed, first-seed + 1, ...")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
     problem = voila.make("floor-positioning")
-    model = load_world_model(args.model)
-    states, actions = held_moves(problem.true_model)["short walls"]
-    rep_s, rep_a = states.repeat_interleave(args.samples, 0), actions.repeat_interleave(args.samples)
-    samples = model.sample_next_states(rep_s, rep_a, generator=torch.Generator().manual_seed(0))
-    leak = float(((samples - rep_s).norm(dim=1) > 0.02).float().mean())
-    report = {"model": args.model, "wall_blocked_moves": int(states.shape[0]), "samples_per_move": args.samples,
-              "leak": leak, "runs": []}
+    model = load_world_model(args.model, sampler=args.sampler, ode_steps=25)
+    by_wall = {}
+    for wall, (states, actions) in held_moves(problem.true_model).items():
+        rep_s, rep_a = states.repeat_interleave(args.samples, 0), actions.repeat_interleave(args.samples)
+        moved = (model.sample_next_states(rep_s, rep_a, generator=torch.Generator().manual_seed(0)) - rep_s).norm(dim=1)
+        by_wall[wall] = {"moves": int(states.shape[0]), "over_1cm": float((moved > 0.01).float().mean()),
+                         "over_2cm": float((moved > 0.02).float().mean())}
+    report = {"model": args.model, "sampler": args.sampler, "wall_blocked_moves": by_wall["short walls"]["moves"],
+              "samples_per_move": args.samples, "leak": by_wall["short walls"]["over_2cm"], "leak_by_wall": by_wall,
+              "runs": []}
     for seed in range(args.first_seed, args.first_seed + args.runs_per_start):
         for x0, y0 in STARTS:
             g = torch.Generator().manual_seed(seed)

@@ -219,3 +219,20 @@ def test_voila_experiment_runs_the_toy_problem_end_to_end(tmp_path):
     assert (tmp_path / "results.csv").is_file() and (tmp_path / "results_slippery.csv").is_file()
     assert (tmp_path / "belief_evolution.png").stat().st_size > 10_000
     assert (tmp_path / "belief_evolution_slippery.png").stat().st_size > 10_000  # the other world's split
+
+
+def test_a_problems_training_override_applies_to_every_profile_or_to_the_one_it_names():
+    """FloorPositioning's description trains its fast profile's transition samplers otherwise; the
+    paper profile is left as it is, a field outside a profile's key reaches every profile, and a
+    field no TrainConfig has is refused by name."""
+    from voila.learning.config import FAST, PAPER, profile_config
+
+    fast = profile_config("fast", 0, problem_spec("floor-positioning").train_override)
+    assert fast.fourier_scale == 0.5 and fast.transition_distilled.steps == 32000 and fast.profile == "fast"
+    assert fast.transition_distilled.width == FAST.transition_distilled.width  # partial component entries merge
+    paper = profile_config("paper", 0, problem_spec("floor-positioning").train_override)
+    assert paper.to_dict() == PAPER.to_dict()
+    both = profile_config("paper", 3, {"likelihood_group": 2, "fast": {"fourier_scale": 0.5}})
+    assert both.likelihood_group == 2 and both.fourier_scale == PAPER.fourier_scale and both.seed == 3
+    with pytest.raises(ValueError, match="unknown training option 'fourier_scal'"):
+        profile_config("fast", 0, {"fast": {"fourier_scal": 0.5}})

@@ -83,7 +83,7 @@ class ProblemSpec:
     planner_options: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # planner -> config fields
     filter_options: Mapping[str, Any] = field(default_factory=dict)  # FilterConfig fields other than lam
     learned_lam: float = 1.0  # lambda of a learned model's weights exp(l / lambda) in filter and planner (the paper's problem-dependent temperature); the true model's exact likelihood keeps 1
-    train_override: Mapping[str, Any] = field(default_factory=dict)  # merged into every training profile
+    train_override: Mapping[str, Any] = field(default_factory=dict)  # TrainConfig fields merged into every training profile; under a profile's name (e.g. "fast") into that one alone
     rsac_options: Mapping[str, Any] = field(default_factory=dict)  # RSACConfig fields of `voila baseline rsac` (the paper authors' per-problem settings)
     vts_training_states: Callable[[str, int, int, torch.Generator], torch.Tensor] | None = None  # (network "discriminator" (Z, P) or "generator" (G), step of its phase, n, generator) -> [n, S]: the states of `voila baseline vts --regime reference` (None: that regime is unavailable)
     vts_rollout_value: Callable[[Task, torch.Tensor, torch.Tensor, torch.Tensor], float] | None = None  # (task, s [S] drawn by weight, particles [N, S], weights [N]) -> VTS's heuristic value of a belief node (None: no VTS agent)

@@ -402,6 +402,9 @@ def _spec():
         collect_envs=50,  # 50 random walks of 1,000 steps: long ones reach the arena's edges
         collect_episode_length=1000,
         assess_radii=(0.01, 0.025, 0.05),  # a fifth of a step, half a step, one step
+        # f_T's walls (README, "Learned models"): smoother transition features (axes, 0.25 to 0.5
+        # cycles per unit) and a student trained 2x as long at 2x the rate, nearer its teacher
+        train_override={"fast": {"fourier_scale": 0.5, "transition_distilled": {"steps": 32000, "lr": 2e-3}}},
         held_moves=held_moves,
         observation_twin=observation_twin,
         rsac_options={"reward_embedding": 0},  # the authors' configs/pomdp/vts_floor/rnn.yaml

@@ -19,7 +19,9 @@ features along the state's axes, up to 1.0 cycles per normalised unit in the fas
 the paper one.
 Distillation targets come from 25 DDIM steps (10 under-disperse a noise of 1% of the signal).
 Rows where a wall held the state are drawn more often by v_T and f_T: 30x in the fast profile,
-10x in the paper one. What each choice was
+10x in the paper one. A problem's description changes a profile for that problem
+(``ProblemSpec.train_override``: FloorPositioning's fast profile has transition features up to
+0.5 and trains f_T 32,000 steps at lr 2e-3). What each choice was
 worth on FloorPositioning is in the README.
 
 ``voila experiment`` merges a problem's ``ProblemSpec.train_override`` into the profile it runs;
@@ -178,15 +180,18 @@ PROFILES = {"paper": PAPER, "fast": FAST}
 
 def profile_config(profile: str, seed: int, problem_override=None, override: str | dict | None = None) -> TrainConfig:
     """The training profile ``profile`` with ``seed``, the problem's ``problem_override`` (its
-    spec's ``train_override``) merged in, then the user's ``override`` (JSON text or a dict; the
-    profile is then named ``PROFILE+override``). Unknown profiles list the known ones."""
+    spec's ``train_override``: its fields for every profile, then those under the key ``profile``,
+    e.g. ``{"fast": {...}}``, for that profile alone) merged in, then the user's ``override`` (JSON
+    text or a dict; the profile is then named ``PROFILE+override``). Unknown profiles list the
+    known ones."""
     import json
 
     if profile not in PROFILES:
         raise KeyError(f"unknown profile {profile!r}; known profiles: {', '.join(sorted(PROFILES))}")
     cfg = PROFILES[profile].replace(seed=seed)
     if problem_override:
-        cfg = cfg.override(dict(problem_override))
+        cfg = cfg.override({k: v for k, v in problem_override.items() if k not in PROFILES})
+        cfg = cfg.override(dict(problem_override.get(profile) or {}))
     if override:
         cfg = cfg.override(json.loads(override) if isinstance(override, str) else override)
         cfg = cfg.replace(profile=f"{profile}+override")

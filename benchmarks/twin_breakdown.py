@@ -26,6 +26,8 @@ EDGE_RADII = (0.005, 0.01, 0.02)  # m from a short wall's band edge
 
 def summary(expected: torch.Tensor, one: torch.Tensor) -> dict:
     """The expected ratios' mean, sd and size, and the sd of the one-observation ratios, of a set of pairs."""
+    if expected.numel() < 2:
+        return {"pairs": int(expected.numel())}
     size = expected.abs()
     return {"pairs": int(expected.numel()), "mean": round(float(expected.mean()), 3), "sd": round(float(expected.std()), 3),
             "abs_median": round(float(size.median()), 3), "abs_p90": round(float(size.quantile(0.9)), 3),
@@ -48,6 +50,8 @@ def main() -> None:
     model = load_world_model(args.model)
     r = twin_ratios(model, problem.simulator, held, problem.spec.observation_twin, args.observations, True, 19,
                     args.draws)  # voila assess's seed for the twins (0 + 19)
+    if r["one"] is None:
+        raise SystemExit(f"{args.model}: fewer than 2 held-out twin pairs that no observation tells apart")
     states, twins, expected, one = r["states"].double(), r["twins"].double(), r["expected"], r["one"]
     floors = {0.0, MIDDLE_WALL_Y, ARENA_HEIGHT}  # a band that ends at a floor's border has no edge there
     edges = torch.tensor(sorted({y for _, lo, hi in SHORT_WALLS for y in (lo, hi)} - floors), dtype=torch.float64)

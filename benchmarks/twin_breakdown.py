@@ -44,6 +44,10 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     meta = read_model_meta(args.model)
+    if meta["problem"] != "floor-positioning":
+        raise SystemExit(f"{args.model} is a {meta['problem']} model; this breakdown is of FloorPositioning's twins")
+    if not (args.data or meta.get("dataset_dir")):
+        raise SystemExit(f"{args.model} names no dataset; pass --data DIR (the data it was trained on)")
     cfg = meta["train_config"]
     _, held = load_dataset(args.data or meta["dataset_dir"]).split(cfg["holdout_fraction"], cfg["seed"])
     problem = voila.make("floor-positioning")

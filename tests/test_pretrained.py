@@ -93,3 +93,16 @@ def test_ship_writes_the_same_files_from_a_model_directory(tmp_path):
     assert target == tmp_path / DEFAULT_PROBLEM
     again = verify(target)
     assert again["files"] == manifest["files"] and again["fingerprint"] == manifest["fingerprint"]
+
+
+def test_ship_writes_a_dataset_path_under_the_current_directory_relative_to_it(tmp_path, monkeypatch):
+    """A model.json records its dataset's absolute path; the package gets it relative to where
+    ``ship`` runs, not a path of the machine that shipped it."""
+    shipped = ROOT / DEFAULT_PROBLEM
+    model = tmp_path / "model"
+    shutil.copytree(shipped, model)
+    meta = json.loads((model / "model.json").read_text())
+    (model / "model.json").write_text(json.dumps({**meta, "dataset_dir": str(tmp_path / "runs" / "data")}))
+    monkeypatch.chdir(tmp_path)
+    target = ship(model, ["voila train ..."], root=tmp_path / "out")
+    assert json.loads((target / "model.json").read_text())["dataset_dir"] == "runs/data"

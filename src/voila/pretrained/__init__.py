@@ -140,8 +140,9 @@ def ship(model_dir: str | Path, reproduce: list[str], root: str | Path = ROOT, d
     """Write ``root/PROBLEM/`` from a trained model directory: model.json, the planning
     components' safetensors + JSON, and a manifest with their sha256, ``reproduce`` (the commands
     that made the model), the dataset header and the training summary. ``dataset_dir``
-    replaces model.json's absolute dataset path (e.g. the collect command's ``--out``).
-    Replaces an existing directory of that problem; returns it."""
+    replaces model.json's absolute dataset path (e.g. the collect command's ``--out``); without
+    it, a recorded path under the current directory is written relative to it (no path of this
+    machine goes into the package). Replaces an existing directory of that problem; returns it."""
     from voila.learning.world_model import load_world_model, planning_components
 
     model_dir = Path(model_dir)
@@ -151,8 +152,10 @@ def ship(model_dir: str | Path, reproduce: list[str], root: str | Path = ROOT, d
     staging = Path(root) / f".{problem}.staging"
     shutil.rmtree(staging, ignore_errors=True)
     staging.mkdir(parents=True)
-    write_json(staging / "model.json", {**meta, "dataset_dir": dataset_dir if dataset_dir is not None
-                                        else meta.get("dataset_dir")})
+    if dataset_dir is None and meta.get("dataset_dir"):
+        recorded, here = Path(meta["dataset_dir"]), Path.cwd().resolve()
+        dataset_dir = str(recorded.relative_to(here) if recorded.is_relative_to(here) else recorded)
+    write_json(staging / "model.json", {**meta, "dataset_dir": dataset_dir})
     for name in planning_components(meta):
         for suffix in (".safetensors", ".json"):
             source = model_dir / f"{name}{suffix}"

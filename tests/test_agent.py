@@ -204,3 +204,24 @@ def test_an_episode_runner_made_from_a_bare_config_plans_at_the_models_lambda(pr
     runner = ev.EpisodeRunner(ev.EpisodeSource(problem, config, problem.true_model))
     episode = runner(0)
     assert made == [1.0] and episode["seed"] == 0 and episode["steps"] >= 1
+
+
+def test_the_filter_is_told_that_a_step_did_not_end_the_episode(problem, monkeypatch):
+    """Every update after a step that went on conditions on the task's termination test (the goal
+    on FloorPositioning), so that no weight is left on particles the step would have ended."""
+    seen = []
+    update = voila.ParticleBelief.update
+
+    def spy(self, *args, terminal=None, **kwargs):
+        seen.append(terminal)
+        after = update(self, *args, terminal=terminal, **kwargs)
+        if not after.info["resampled"]:
+            assert float(after.weights[problem.task.is_terminal(after.particles)].sum()) == 0.0
+        return after
+
+    monkeypatch.setattr(voila.ParticleBelief, "update", spy)
+    belief = problem.initial_belief(2000, generator=torch.Generator().manual_seed(0))
+    planner = voila.GreedyPlanner(problem.task, problem.true_model)
+    result = voila.run_episode(problem, planner, problem.true_model, belief, planning_time_s=0.01, seed=5, max_steps=12)
+    assert len(seen) == sum(not s.terminal for s in result.steps) > 0
+    assert all(t == problem.task.is_terminal for t in seen)

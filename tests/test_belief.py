@@ -413,3 +413,65 @@ def test_the_initial_belief_keeps_its_draws_as_the_prior(problem):
     moved = belief.update(problem.true_model, 0, problem.true_model.sample_observations(
         belief.particles[:1], torch.tensor([0]), generator=torch.Generator().manual_seed(1))[0])
     assert moved.prior is belief.prior and moved.to("cpu").prior.shape == (100, 2)
+
+
+class RandomWalkWorld(voila.WorldModel):
+    """A 1-D state that moves by N(0, 1) each step, read by a sensor that says nothing (a constant
+    likelihood): what a step tells is only whether the episode ended."""
+
+    state_dim, obs_shape, num_actions = 1, (1,), 1
+
+    def sample_next_states(self, states, actions, generator=None):
+        return states + torch.randn(states.shape, generator=generator, dtype=states.dtype)
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return torch.zeros_like(next_states)
+
+    def log_likelihood(self, next_states, actions, observations):
+        return torch.zeros(next_states.shape[0], dtype=next_states.dtype)
+
+
+def _past_zero(next_states):
+    return next_states[:, 0] > 0
+
+
+def test_a_step_that_did_not_end_the_episode_rules_out_the_particles_it_would_have_ended():
+    """From s = 0, s' ~ N(0, 1) and the episode ends where s' > 0: the exact update after a step that
+    did not end it is the half-normal below 0 (mean -sqrt(2/pi), variance 1 - 2/pi); without the
+    termination test half the weight stays on states that would have ended the episode."""
+    g = torch.Generator().manual_seed(0)
+    world, n = RandomWalkWorld(), 20000
+    belief = ParticleBelief(torch.zeros(n, 1, dtype=torch.float64))
+    config = FilterConfig(resample_threshold=0.0, roughening=0.0)
+    blind = belief.update(world, 0, torch.zeros(1), config, generator=torch.Generator().manual_seed(1))
+    assert abs(float(blind.weights[_past_zero(blind.particles)].sum()) - 0.5) < 0.02
+    conditioned = belief.update(world, 0, torch.zeros(1), config, generator=g, terminal=_past_zero)
+    w, s = conditioned.weights, conditioned.particles[:, 0]
+    assert float(w[s > 0].sum()) == 0.0
+    mean = float((w * s).sum())
+    variance = float((w * (s - mean) ** 2).sum())
+    se = math.sqrt((1 - 2 / math.pi) / (n / 2))
+    assert abs(mean + math.sqrt(2 / math.pi)) < 4 * se
+    assert abs(variance - (1 - 2 / math.pi)) < 0.02
+
+
+def test_progressive_correction_keeps_to_the_states_the_episode_did_not_end_in():
+    """A sharp reading o (r = 0.01) of a state that ends the episode where its first coordinate
+    exceeds o's: every stage scores its moved particles with the termination test, so the belief
+    ends up below o in that coordinate, near the truncated posterior's mean o - r sqrt(2/pi) (within
+    0.5 r: the stages' Liu-West moves smooth the belief across the edge, where the test then cuts
+    it, which moves the mean off the edge by about 0.4 r; without the test the mean sits at o, 0.8 r
+    off)."""
+    r = 0.01
+    world = SharpSensorWorld(r)
+    errors = []
+    for seed in range(4):
+        g = torch.Generator().manual_seed(seed)
+        o = (0.5 * torch.randn(2, generator=g, dtype=torch.float64))
+        prior = ParticleBelief(torch.randn(2000, 2, generator=g, dtype=torch.float64))
+        belief = prior.update(world, 0, o, FilterConfig(max_stages=40, roughening=0.0), generator=g,
+                              terminal=lambda s, edge=float(o[0]): s[:, 0] > edge)
+        assert bool((belief.particles[:, 0] <= o[0]).all())
+        mean = float((belief.weights * belief.particles[:, 0]).sum())
+        errors.append((mean - (float(o[0]) - r * math.sqrt(2 / math.pi))) / r)
+    assert max(abs(e) for e in errors) < 0.5, errors

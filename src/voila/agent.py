@@ -174,7 +174,7 @@ def run_episode(
         record, next_state, observation, success = simulate_step(problem, t, state, action, sim_generator)
         if not record.terminal:
             belief = belief.update(world_model, action, _for_belief(observation[0], belief), filter_config,
-                                   generator=filter_generator)
+                                   generator=filter_generator, terminal=task.is_terminal)
         record.planner_info = {k: v for k, v in info.items() if isinstance(v, (int, float, bool, str))}
         record.belief = {**belief.summary(), **belief.info}
         record.particles = belief.particles.tolist() if record_particles else None

@@ -49,6 +49,12 @@ brings back values the reading supports and leaves the particles alone where it 
 (redrawing unconditionally would put particles on hypotheses the sensor has just ruled out). It
 costs two likelihood evaluations of that share.
 
+Non-termination: after a step that did not end the episode (``update(..., terminal=task.is_terminal)``),
+the particles whose successor the task calls terminal (a collision, a goal reached) are impossible:
+the exact update conditions on the episode going on as it does on o, and here they score -inf in
+every evaluation of the likelihood the update makes. A robot that walked on unharmed is not next to
+the wall it walked towards.
+
 Recovery: if after reweighting no particle has a finite weight (every log-likelihood is -inf or
 NaN: the observation is impossible under every particle), the filter keeps the predicted
 particles with their prior weights (the observation is ignored for this step) and reports
@@ -59,6 +65,7 @@ No NaN ever leaves the filter.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -181,14 +188,20 @@ class ParticleBelief:
         observation: torch.Tensor,
         config: FilterConfig = FilterConfig(),
         generator: torch.Generator | None = None,
+        terminal: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> ParticleBelief:
         """The SIR update b' = tau(b, a, o) (see the module docstring): returns a new belief.
 
-        ``observation`` is one observation ``[*obs_shape]`` (or ``[1, *obs_shape]``).
+        ``observation`` is one observation ``[*obs_shape]`` (or ``[1, *obs_shape]``). ``terminal``:
+        the task's termination test ``[N, S] -> bool [N]`` (``Task.is_terminal``), given where the
+        step did not end the episode: that is evidence as the observation is, and particles whose
+        successor would have ended it get weight 0 (module docstring, "Non-termination").
         """
         self._check_action(world_model, action)
         actions = torch.full((self.num_particles,), int(action), dtype=torch.long, device=self.particles.device)
         predicted = world_model.sample_next_states(self.particles, actions, generator=generator)
+        if terminal is not None:
+            world_model = _Ongoing(world_model, terminal)
         return self._correct(world_model, predicted, actions, observation, config, generator)
 
     def observe(
@@ -316,6 +329,36 @@ class ParticleBelief:
             stage = config.max_stages
         final = _normalised(log_weights + remaining * log_lik / config.lam)
         return particles, final, stage, scores
+
+
+class _Ongoing(WorldModel):
+    """``world_model`` with log-likelihood -inf at the successor states ``terminal [N, S] -> bool
+    [N]`` calls terminal: the model of a step observed not to end the episode. Every score the
+    update takes (the reweighting, progressive correction's stages, the Metropolis steps) sees it."""
+
+    def __init__(self, world_model: WorldModel, terminal: Callable[[torch.Tensor], torch.Tensor]):
+        self.inner, self.terminal = world_model, terminal
+        self.state_dim, self.obs_shape, self.num_actions = world_model.state_dim, world_model.obs_shape, world_model.num_actions
+
+    @property
+    def latent_shape(self) -> tuple[int, ...]:
+        return self.inner.latent_shape
+
+    def sample_next_states(self, states, actions, generator=None):
+        return self.inner.sample_next_states(states, actions, generator=generator)
+
+    def sample_observations(self, next_states, actions, generator=None):
+        return self.inner.sample_observations(next_states, actions, generator=generator)
+
+    def log_likelihood(self, next_states, actions, observations):
+        return self.latent_log_likelihood(next_states, actions, self.encode_observations(observations, actions))
+
+    def encode_observations(self, observations, actions):
+        return self.inner.encode_observations(observations, actions)
+
+    def latent_log_likelihood(self, next_states, actions, latents):
+        log_lik = self.inner.latent_log_likelihood(next_states, actions, latents)
+        return log_lik.masked_fill(self.terminal(next_states), -math.inf)
 
 
 def _metropolis(world_model, particles, scores, donors, columns, actions, latents, lam, generator) -> torch.Tensor:

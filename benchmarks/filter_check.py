@@ -99,7 +99,9 @@ def main() -> None:
                 if a is None:
                     belief = belief.observe(world_model, problem.spec.null_action, o[0], configs[k], generator)
                 else:
-                    belief = belief.update(world_model, a, o[0], configs[k], generator)
+                    went_on = not bool(problem.task.is_terminal(state)[0])  # as the agent loop: the episode went on
+                    belief = belief.update(world_model, a, o[0], configs[k], generator,
+                                           terminal=problem.task.is_terminal if went_on else None)
                 seconds[k].append(time.perf_counter() - start)
                 episode.append(moments(belief, state[0, : len(kinds)].double(), static, spread))
             records[k].append(episode)

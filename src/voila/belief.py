@@ -71,7 +71,7 @@ from dataclasses import dataclass
 import torch
 
 from voila.options import check_kinds
-from voila.pomdp import WorldModel, check_observations, check_states
+from voila.pomdp import CompositeWorldModel, WorldModel, check_observations, check_states
 
 
 @dataclass(frozen=True)
@@ -331,33 +331,25 @@ class ParticleBelief:
         return particles, final, stage, scores
 
 
-class _Ongoing(WorldModel):
+class _Ongoing(CompositeWorldModel):
     """``world_model`` with log-likelihood -inf at the successor states ``terminal [N, S] -> bool
     [N]`` calls terminal: the model of a step observed not to end the episode. Every score the
     update takes (the reweighting, progressive correction's stages, the Metropolis steps) sees it."""
 
     def __init__(self, world_model: WorldModel, terminal: Callable[[torch.Tensor], torch.Tensor]):
-        self.inner, self.terminal = world_model, terminal
-        self.state_dim, self.obs_shape, self.num_actions = world_model.state_dim, world_model.obs_shape, world_model.num_actions
-
-    @property
-    def latent_shape(self) -> tuple[int, ...]:
-        return self.inner.latent_shape
-
-    def sample_next_states(self, states, actions, generator=None):
-        return self.inner.sample_next_states(states, actions, generator=generator)
-
-    def sample_observations(self, next_states, actions, generator=None):
-        return self.inner.sample_observations(next_states, actions, generator=generator)
+        super().__init__(world_model, world_model)
+        self.terminal = terminal
 
     def log_likelihood(self, next_states, actions, observations):
-        return self.latent_log_likelihood(next_states, actions, self.encode_observations(observations, actions))
-
-    def encode_observations(self, observations, actions):
-        return self.inner.encode_observations(observations, actions)
+        return self._masked(next_states, super().log_likelihood(next_states, actions, observations))
 
     def latent_log_likelihood(self, next_states, actions, latents):
-        log_lik = self.inner.latent_log_likelihood(next_states, actions, latents)
+        return self._masked(next_states, super().latent_log_likelihood(next_states, actions, latents))
+
+    def context_log_likelihood(self, next_states, actions, latents, context):
+        return self._masked(next_states, super().context_log_likelihood(next_states, actions, latents, context))
+
+    def _masked(self, next_states: torch.Tensor, log_lik: torch.Tensor) -> torch.Tensor:
         return log_lik.masked_fill(self.terminal(next_states), -math.inf)
 
 

@@ -95,11 +95,11 @@ def main() -> None:
             belief = problem.initial_belief(args.particles, generator=torch.Generator().manual_seed(seed + 2))
             episode = []
             for t, (a, state, o) in enumerate(steps):
+                went_on = not bool(problem.task.is_terminal(state)[0])  # as the agent loop: the episode went on
                 start = time.perf_counter()
                 if a is None:
                     belief = belief.observe(world_model, problem.spec.null_action, o[0], configs[k], generator)
                 else:
-                    went_on = not bool(problem.task.is_terminal(state)[0])  # as the agent loop: the episode went on
                     belief = belief.update(world_model, a, o[0], configs[k], generator,
                                            terminal=problem.task.is_terminal if went_on else None)
                 seconds[k].append(time.perf_counter() - start)

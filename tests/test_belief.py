@@ -475,3 +475,14 @@ def test_progressive_correction_keeps_to_the_states_the_episode_did_not_end_in()
         mean = float((belief.weights * belief.particles[:, 0]).sum())
         errors.append((mean - (float(o[0]) - r * math.sqrt(2 / math.pi))) / r)
     assert max(abs(e) for e in errors) < 0.5, errors
+
+
+@pytest.mark.parametrize("terminal, error, message", [
+    ("is_terminal", TypeError, "terminal must be the task's termination test"),
+    (lambda s: s[:, :1] > 0, ValueError, r"bool tensor \[N\].*torch.bool \[20, 1\] for N = 20"),
+    (lambda s: s[:, 0], ValueError, r"bool tensor \[N\].*torch.float64 \[20\]"),
+])
+def test_a_bad_termination_test_is_refused_by_name(terminal, error, message):
+    belief = ParticleBelief(torch.zeros(20, 1, dtype=torch.float64))
+    with pytest.raises(error, match=message):
+        belief.update(RandomWalkWorld(), 0, torch.zeros(1), generator=torch.Generator().manual_seed(0), terminal=terminal)

@@ -201,6 +201,8 @@ class ParticleBelief:
         actions = torch.full((self.num_particles,), int(action), dtype=torch.long, device=self.particles.device)
         predicted = world_model.sample_next_states(self.particles, actions, generator=generator)
         if terminal is not None:
+            if not callable(terminal):
+                raise TypeError(f"terminal must be the task's termination test (Task.is_terminal), got {type(terminal).__name__}")
             world_model = _Ongoing(world_model, terminal)
         return self._correct(world_model, predicted, actions, observation, config, generator)
 
@@ -350,7 +352,12 @@ class _Ongoing(CompositeWorldModel):
         return self._masked(next_states, super().context_log_likelihood(next_states, actions, latents, context))
 
     def _masked(self, next_states: torch.Tensor, log_lik: torch.Tensor) -> torch.Tensor:
-        return log_lik.masked_fill(self.terminal(next_states), -math.inf)
+        ended = self.terminal(next_states)
+        if not isinstance(ended, torch.Tensor) or ended.dtype != torch.bool or tuple(ended.shape) != tuple(log_lik.shape):
+            got = f"{ended.dtype} {list(ended.shape)}" if isinstance(ended, torch.Tensor) else type(ended).__name__
+            raise ValueError(f"terminal must map next_states [N, S] to a bool tensor [N] (Task.is_terminal), got {got} "
+                             f"for N = {next_states.shape[0]}")
+        return log_lik.masked_fill(ended, -math.inf)
 
 
 def _metropolis(world_model, particles, scores, donors, columns, actions, latents, lam, generator) -> torch.Tensor:

@@ -15,8 +15,9 @@ from voila.learning import FAST, load_world_model, train_world_model
 from voila.learning.config import ComponentConfig
 from voila.learning.data import collect, collect_problem
 from voila.learning.nets import Normalizer
-from voila.learning.world_model import StateLayout, model_state_kinds
-from voila.pomdp import Task, WorldModel
+from voila.learning.io import CorruptFileError
+from voila.learning.world_model import StateLayout, model_observation_view, model_state_kinds
+from voila.pomdp import Task, WorldModel, linear_view
 
 
 def tiny(transition_steps=300, other_steps=40):
@@ -186,7 +187,7 @@ def test_angle_samples_stay_wrapped_and_turn_across_pi(tmp_path):
     assert float((plain[crossing, 0] > math.pi).float().mean()) > 0.9  # unwrapped, it leaves [-pi, pi)
 
 
-# --- observed dimensions: the observation side sees only what the sensor depends on ----------------
+# --- observation views: the observation side sees only what the sensor depends on ----------------
 
 
 class SpinCompass(SpinWorld):
@@ -201,11 +202,11 @@ class SpinCompass(SpinWorld):
 
 def test_observation_models_see_only_the_observed_dimensions(tmp_path):
     data = collect(SpinCompass(), SpinTask(), 3000, seed=0, num_envs=60, problem="compass",
-                   state_kinds=("angle", "continuous"), observed_dims=(0,))
-    assert data.header["observed_dims"] == [0]
+                   state_kinds=("angle", "continuous"), observation_view=linear_view(2, {0: 1.0}))
+    assert data.header["observation_view"] == [[1.0, 0.0]]
     torch.manual_seed(0)
     train_world_model(data, tmp_path / "m", tiny(other_steps=300))
-    assert json.loads((tmp_path / "m" / "model.json").read_text())["observed_dims"] == [0]
+    assert json.loads((tmp_path / "m" / "model.json").read_text())["observation_view"] == [[1.0, 0.0]]
     wm = load_world_model(tmp_path / "m")
     assert wm.f_Z.cond_dim == 1 and wm.l.state_dim == 1 and wm.f_T.cond_dim == 2
     n = 400
@@ -220,5 +221,77 @@ def test_observation_models_see_only_the_observed_dimensions(tmp_path):
     # and theta is: the state that made o beats one a radian away
     off = torch.stack([wrap_angle(theta + 1.0), torch.zeros(n)], dim=1)
     assert float((wm.log_likelihood(slow, a, o) > wm.log_likelihood(off, a, o)).float().mean()) > 0.9
-    with pytest.raises(ValueError, match="observed_dims"):
-        collect(SpinCompass(), SpinTask(), 100, observed_dims=(2,))
+    for bad, message in ((((1.0, 0.0, 0.0),), "rows of 2 coefficients"), (((0.0, 0.0),), "a row of zeros"),
+                         (((math.nan, 1.0),), "finite numbers")):
+        with pytest.raises(ValueError, match=message):
+            collect(SpinCompass(), SpinTask(), 100, observation_view=bad)
+    with pytest.raises(ValueError, match=r"state dimensions \[2\], outside 0\.\.1"):
+        linear_view(2, {2: 1.0})
+
+
+def test_model_descriptions_name_their_view_or_the_dimensions_of_older_ones():
+    """A description written before views (``observed_dims``) reads as the selection matrix of those
+    dimensions; none, as no view; a view of the wrong width or with a NaN, as a corrupt file."""
+    assert torch.equal(model_observation_view({"state_dim": 3, "observed_dims": [2, 0]}),
+                       torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
+    assert model_observation_view({"state_dim": 3, "observed_dims": None}) is None
+    view = model_observation_view({"state_dim": 2, "observation_view": [[1.0, -1.0]], "observed_dims": [0]})
+    assert torch.equal(view, torch.tensor([[1.0, -1.0]]))  # the view wins over the old field
+    for bad in ([[1.0, 0.0, 0.0]], [[math.nan, 1.0]]):
+        with pytest.raises(CorruptFileError, match="observation_view"):
+            model_observation_view({"state_dim": 2, "observation_view": bad})
+
+
+class Slider(WorldModel):
+    """Two positions (p, q) drifting together by N(0, 0.1^2) a step; a sensor reads their
+    difference: o = p - q + N(0, 0.05^2)."""
+
+    state_dim, obs_shape, num_actions = 2, (1,), 1
+
+    def sample_next_states(self, states, actions, generator=None):
+        step = 0.1 * torch.randn(states.shape[0], 1, generator=generator, dtype=states.dtype)
+        return states + step
+
+    def sample_observations(self, next_states, actions, generator=None):
+        d = next_states[:, :1] - next_states[:, 1:]
+        return d + 0.05 * torch.randn(d.shape, generator=generator, dtype=d.dtype)
+
+    def log_likelihood(self, next_states, actions, observations):
+        d = next_states[:, 0] - next_states[:, 1]
+        return -0.5 * ((observations[:, 0] - d) / 0.05) ** 2
+
+
+class SliderTask(Task):
+    num_actions, discount, max_steps = 1, 0.9, 20
+
+    def sample_initial_states(self, n, generator=None, device=None):
+        return torch.rand(n, 2, generator=generator) * 2 - 1
+
+    def reward(self, states, actions, next_states):
+        return torch.zeros(states.shape[0])
+
+    def is_terminal(self, next_states):
+        return torch.zeros(next_states.shape[0], dtype=torch.bool)
+
+
+def test_observation_models_see_the_view_of_the_state_a_problem_declares(tmp_path):
+    """With the view p - q, f_Z and l see the difference alone: a shift of both positions changes no
+    draw and no score, and the state that made o beats one whose difference is 0.3 off."""
+    data = collect(Slider(), SliderTask(), 3000, seed=0, num_envs=60, problem="slider",
+                   observation_view=linear_view(2, {0: 1.0, 1: -1.0}))
+    torch.manual_seed(0)
+    train_world_model(data, tmp_path / "m", tiny(other_steps=300))
+    wm = load_world_model(tmp_path / "m")
+    assert wm.f_Z.cond_dim == 1 and wm.l.state_dim == 1 and wm.f_T.cond_dim == 2
+    g = torch.Generator().manual_seed(1)
+    n = 400
+    s = (torch.randint(-8, 9, (n, 2), generator=g) / 8).float()  # multiples of 1/8: p - q exact after the shift
+    shifted = s + 1.0
+    a = torch.zeros(n, dtype=torch.long)
+    assert torch.equal(wm.observed_states(s), (s[:, :1] - s[:, 1:]))
+    assert torch.equal(wm.sample_latents(s, a, torch.Generator().manual_seed(2)),
+                       wm.sample_latents(shifted, a, torch.Generator().manual_seed(2)))
+    o = Slider().sample_observations(s, a, torch.Generator().manual_seed(3)).float()
+    assert torch.equal(wm.log_likelihood(s, a, o), wm.log_likelihood(shifted, a, o))
+    off = s + torch.tensor([0.3, 0.0])
+    assert float((wm.log_likelihood(s, a, o) > wm.log_likelihood(off, a, o)).float().mean()) > 0.9

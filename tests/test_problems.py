@@ -187,9 +187,9 @@ def test_a_bad_spec_is_refused_with_what_to_fix():
         ProblemSpec(state_kinds=("continuous", "static"), plot_more_dims=((0, 2, "goal"),), **base)
     with pytest.raises(ValueError, match="unknown split"):
         ProblemSpec(state_kinds=("continuous", "static"), eval_splits=("nope",), **base)
-    for dims in ((0, 2), (1, 1), ()):
-        with pytest.raises(ValueError, match=r"observed_dims must be distinct state dimensions 0\.\.1"):
-            ProblemSpec(state_kinds=("continuous", "static"), observed_dims=dims, **base)
+    for view in (((1.0, 0.0, 0.0),), ()):
+        with pytest.raises(ValueError, match=r"observation_view must be F >= 1 rows of 2 coefficients"):
+            ProblemSpec(state_kinds=("continuous", "static"), observation_view=view, **base)
 
 
 def test_voila_experiment_runs_the_toy_problem_end_to_end(tmp_path):

@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import abc
 import contextlib
-from collections.abc import Iterator, Sequence
+import math
+from collections.abc import Iterator, Mapping, Sequence
 
 import torch
 
@@ -81,6 +82,32 @@ def check_observations(
         raise TypeError(f"{name} must be a float (or uint8 image) tensor, got dtype {observations.dtype}")
     if _VALUE_CHECKS and bool(torch.isnan(observations).any()):
         raise ValueError(f"{name} contain NaN values")
+
+
+def linear_view(state_dim: int, *rows: Mapping[int, float]) -> tuple[tuple[float, ...], ...]:
+    """The matrix V ``[F, state_dim]`` of a linear view V s of the state, as rows of floats, from
+    sparse rows: each a ``{state dimension: coefficient}`` mapping, e.g. ``{0: 1.0}`` for s[0] itself
+    and ``{0: 1.0, 6: -1.0}`` for the difference s[0] - s[6]."""
+    out = []
+    for row in rows:
+        bad = [d for d in row if not 0 <= d < state_dim]
+        if bad:
+            raise ValueError(f"a view row names state dimensions {bad}, outside 0..{state_dim - 1}")
+        out.append(tuple(float(row.get(d, 0.0)) for d in range(state_dim)))
+    return tuple(out)
+
+
+def check_view(view: Sequence[Sequence[float]], state_dim: int, name: str = "view") -> None:
+    """Check that ``view`` is a matrix ``[F, state_dim]`` (F >= 1 rows) of finite numbers, none of
+    its rows all zero."""
+    rows = [list(r) for r in view]
+    if not rows or any(len(r) != state_dim for r in rows):
+        raise ValueError(f"{name} must be F >= 1 rows of {state_dim} coefficients (one per state dimension), "
+                         f"got rows of lengths {[len(r) for r in rows]}")
+    if not all(isinstance(c, (int, float)) and math.isfinite(c) for r in rows for c in r):
+        raise ValueError(f"{name} must hold finite numbers")
+    if any(not any(r) for r in rows):
+        raise ValueError(f"{name} has a row of zeros (a feature that is always 0)")
 
 
 class WorldModel(abc.ABC):

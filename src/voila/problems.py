@@ -25,7 +25,7 @@ import torch
 
 from voila.belief import ParticleBelief
 from voila.options import check_kinds
-from voila.pomdp import Task, WorldModel
+from voila.pomdp import Task, WorldModel, check_view
 
 STATE_KINDS = ("continuous", "angle", "static", "parameter", "categorical")
 """What a state dimension is, as learned models and the filter treat it:
@@ -67,7 +67,7 @@ class ProblemSpec:
     make_task: Callable[..., Task]  # task options -> the Task
     state_kinds: tuple[str, ...]  # one of STATE_KINDS per state dimension, in the state vector's order
     null_action: int  # the action with which reset's observation o_0 is taken
-    observed_dims: tuple[int, ...] | None = None  # the state dimensions observations depend on (None: all); the learned f_Z, mu and l see only these
+    observation_view: tuple[tuple[float, ...], ...] | None = None  # rows of a matrix V [F, S] (:func:`linear_view`): the learned f_Z, mu and l see V s', what observations depend on, in the coordinates they depend on most simply (None: all of s')
     action_names: tuple[str, ...] = ()  # a short name per action, for tables (empty: the ids)
     obs_dtype: str = "float32"  # "float32" (vector readings) or "uint8" (images [C, H, W])
     observation_names: tuple[str, ...] = ()  # a short name per reading of a vector observation, for tables (empty: the indices)
@@ -105,10 +105,8 @@ class ProblemSpec:
         bad = [k for k in self.state_kinds if k not in STATE_KINDS]
         if bad:
             raise ValueError(f"{self.name}: unknown state kinds {bad}; known: {', '.join(STATE_KINDS)}")
-        if self.observed_dims is not None and (not self.observed_dims or len(set(self.observed_dims)) != len(
-                self.observed_dims) or not all(0 <= d < len(self.state_kinds) for d in self.observed_dims)):
-            raise ValueError(f"{self.name}: observed_dims must be distinct state dimensions 0..{len(self.state_kinds) - 1}, "
-                             f"got {self.observed_dims}")
+        if self.observation_view is not None:
+            check_view(self.observation_view, len(self.state_kinds), f"{self.name}: observation_view")
         dims = len(self.state_kinds)
         for pair in ((*self.plot_dims, "plot_dims"), *self.plot_more_dims):
             if not all(0 <= d < dims for d in pair[:2]):

@@ -31,7 +31,8 @@ import numpy as np
 import torch
 
 from voila.ops import select
-from voila.pomdp import Task, WorldModel, check_actions, check_observations, check_states, default_device, goal_return
+from voila.pomdp import (Task, WorldModel, check_actions, check_observations, check_states, default_device, goal_return,
+                         linear_view)
 
 # --- World (metres) ---
 ARENA_HALF_SIZE = 10.0  # the arena is [-10, 10] x [-10, 10], bounded by walls
@@ -619,6 +620,15 @@ def _paper_columns() -> dict[str, dict[str, dict[str, object]]]:
     return columns
 
 
+# What the learned observation side sees of s': the pose (x, y, cos, sin: the boundary and the
+# boxes, the same in every configuration) and the position relative to each wall's gap (x - xA,
+# y - gA, x - xB, y - gB), not the velocities (reset's o_0, at v = omega = 0 and theta = 0, is then
+# no extrapolation) nor the walls' absolute parameters: a wall looks the same from the same place
+# relative to it, so a configuration never trained in is seen from places the training ones were.
+OBSERVATION_VIEW = linear_view(STATE_DIM, {0: 1.0}, {1: 1.0}, {2: 1.0}, {3: 1.0},
+                               {0: 1.0, 6: -1.0}, {1: 1.0, 7: -1.0}, {0: 1.0, 8: -1.0}, {1: 1.0, 9: -1.0})
+
+
 def _spec():
     from voila.problems import ProblemSpec, Split
 
@@ -635,9 +645,7 @@ def _spec():
         make_world=LeggedNavigationWorld,
         make_task=LeggedNavigationTask,
         state_kinds=("continuous",) * 6 + ("static",) * 4,
-        # the camera sees the pose and the walls, not the velocities: reset's o_0 (v = omega = 0,
-        # a state the random policy's s' never reach with theta = 0) is then no extrapolation
-        observed_dims=(0, 1, 2, 3, 6, 7, 8, 9),
+        observation_view=OBSERVATION_VIEW,
         # Observations do not depend on the action, so o_0 is the same whichever is named; slow
         # forward is the mildest command.
         null_action=1,

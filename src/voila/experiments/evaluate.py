@@ -103,6 +103,8 @@ def model_fingerprint(model: str) -> str:
         names = planning_components(meta)
         described = {k: meta.get(k) for k in ("problem", "state_dim", "state_kinds", "observed_dims", "obs_shape",
                                               "obs_dtype", "num_actions")}
+        if meta.get("observation_view") is not None:
+            described["observation_view"] = meta["observation_view"]
         weights = {name: sha256_file(directory / f"{name}.safetensors") for name in names}
     else:
         from voila.baselines.checkpoint import latest_checkpoint

@@ -32,14 +32,14 @@ from __future__ import annotations
 import math
 import shlex
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
 from voila.learning.io import CorruptFileError, check_sha256, read_json, read_tensors, write_json, write_tensors
-from voila.pomdp import Task, WorldModel
+from voila.pomdp import Task, WorldModel, check_view
 
 DATASET_VERSION = 1
 DATASET_FILE = "dataset.safetensors"
@@ -118,7 +118,7 @@ def collect(
     start_states: Callable[..., torch.Tensor] | None = None,
     state_kinds: tuple[str, ...] | None = None,
     split: str = "default",
-    observed_dims: tuple[int, ...] | None = None,
+    observation_view: Sequence[Sequence[float]] | None = None,
 ) -> Dataset:
     """Run a uniform random policy in ``num_envs`` parallel episodes until ``num_transitions`` rows.
 
@@ -127,8 +127,8 @@ def collect(
     ``task.max_steps``), and are immediately restarted in the same slot. The first
     ``num_transitions`` rows in time order are kept (so the last episodes may be cut short), then
     ordered by episode. ``problem``, ``split``, ``state_kinds`` (default all continuous) and
-    ``observed_dims`` (the state dimensions observations depend on; default all) go into the
-    header, for the learned models.
+    ``observation_view`` (the matrix V [F, S] of the view V s' the learned observation side sees;
+    default all of s') go into the header, for the learned models.
     """
     if num_transitions < 1:
         raise ValueError(f"num_transitions must be at least 1, got {num_transitions}")
@@ -145,8 +145,8 @@ def collect(
     state_kinds = tuple(state_kinds or ("continuous",) * S)
     if len(state_kinds) != S:
         raise ValueError(f"state_kinds has {len(state_kinds)} entries for {S} state dimensions")
-    if observed_dims is not None and not all(0 <= d < S for d in observed_dims):
-        raise ValueError(f"observed_dims {list(observed_dims)} name dimensions outside 0..{S - 1}")
+    if observation_view is not None:
+        check_view(observation_view, S, "observation_view")
     states = start_states(num_envs, generator=g).to(torch.float64)
     episode = torch.arange(num_envs)
     step = torch.zeros(num_envs, dtype=torch.int64)
@@ -199,7 +199,7 @@ def collect(
         "problem": problem,
         "split": split,
         "state_kinds": list(state_kinds),
-        "observed_dims": None if observed_dims is None else list(observed_dims),
+        "observation_view": None if observation_view is None else [[float(c) for c in r] for r in observation_view],
         "version": DATASET_VERSION,
         "seed": seed,
         "policy": "uniform",
@@ -226,7 +226,7 @@ def collect_problem(problem, num_transitions: int, seed: int = 0, num_envs: int 
                    num_envs=num_envs or spec.collect_envs,
                    episode_length=episode_length or spec.collect_episode_length, problem=problem.name,
                    start_states=problem.sample_start_states, state_kinds=problem.state_kinds, split=problem.split,
-                   observed_dims=spec.observed_dims)
+                   observation_view=spec.observation_view)
 
 
 SHARD_SEED_STRIDE = 1_000_003  # shard k of a collection seeded s collects with seed s + k * stride

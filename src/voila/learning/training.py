@@ -26,7 +26,7 @@ from voila.learning.io import read_json, read_tensors, write_json, write_tensors
 from voila.learning.likelihood import grouped_batch, info_nce, neighbour_table
 from voila.learning.trainer import component_done, fit, load_component
 from voila.learning.world_model import (MODEL_FORMAT, MODEL_VERSION, StateLayout, build_components, is_image,
-                                       model_observed_dims, model_state_kinds)
+                                       model_observation_view, model_state_kinds)
 
 
 def training_device(device: str | torch.device) -> torch.device:
@@ -58,7 +58,8 @@ def model_meta(data: Dataset, cfg: TrainConfig, data_dir: str | None) -> dict:
         "problem": h["problem"],
         "state_dim": data.state_dim,
         "state_kinds": list(h.get("state_kinds") or ["continuous"] * data.state_dim),
-        "observed_dims": h.get("observed_dims"),
+        "observation_view": h.get("observation_view"),
+        "observed_dims": h.get("observed_dims"),  # datasets written before views: read as a selection view
         "obs_shape": list(data.obs_shape),
         "obs_dtype": h["obs_dtype"],
         "num_actions": data.num_actions,
@@ -184,9 +185,10 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
         cfg.transition_diffusion, heldout=with_heldout(lambda g: td.loss(hs, ha, hdelta, g)))
     _distill(directory, "transition_distilled", td, comps["transition_distilled"], s[rows], a[rows], cfg, run)
 
-    # --- observations: x = o (flattened) or z = E(a, o), condition c = s'[observed dims] -----
-    dims = torch.tensor(model_observed_dims(meta), device=device)
-    os2, ohs2 = s2.index_select(1, dims), hs2.index_select(1, dims)
+    # --- observations: x = o (flattened) or z = E(a, o), condition c = V s' (the view) --------
+    view = model_observation_view(meta)
+    os2, ohs2 = (s2, hs2) if view is None else (s2.to(torch.float32) @ view.to(device).T,
+                                                 hs2.to(torch.float32) @ view.to(device).T)
     if is_image(meta):
         ae = comps["autoencoder"]
         o_img, ho_img = train.observations.to(device), held.observations[:H].to(device)

@@ -44,7 +44,7 @@ from voila.learning.io import CorruptFileError, read_json
 from voila.learning.likelihood import LikelihoodModel
 from voila.learning.regression import MeanRegressor
 from voila.learning.trainer import component_done, load_component
-from voila.pomdp import WorldModel, check_actions, check_observations, check_states
+from voila.pomdp import WorldModel, check_actions, check_observations, check_states, check_view
 from voila.problems import STATE_KINDS
 
 CONSTANT_KINDS = ("static", "parameter")  # state kinds f_T copies unchanged
@@ -133,22 +133,38 @@ def is_image(meta: dict) -> bool:
     return meta.get("obs_dtype", "float32") == "uint8"
 
 
-def model_observed_dims(meta: dict) -> tuple[int, ...]:
-    """``meta["observed_dims"]``, the state dimensions f_Z, mu and l see; all of them where the
-    dataset declared none (and for models trained before it was recorded)."""
-    dims = meta.get("observed_dims")
-    return tuple(range(int(meta["state_dim"]))) if dims is None else tuple(int(d) for d in dims)
+def model_observation_view(meta: dict) -> torch.Tensor | None:
+    """The view V ``[F, S]`` (float32) whose V s' f_Z, mu and l see: ``meta["observation_view"]``, or
+    the selection of ``meta["observed_dims"]`` (descriptions written before views); None where the
+    dataset declared neither (they see all of s')."""
+    S = int(meta["state_dim"])
+    view = meta.get("observation_view")
+    if view is None and meta.get("observed_dims") is not None:
+        view = [[1.0 if d == int(k) else 0.0 for d in range(S)] for k in meta["observed_dims"]]
+    if view is None:
+        return None
+    try:
+        check_view(view, S, "the model description's observation_view")
+    except (TypeError, ValueError) as error:
+        raise CorruptFileError(str(error)) from None
+    return torch.tensor(view, dtype=torch.float32)
+
+
+def observation_view_dim(meta: dict) -> int:
+    """F, the width of the state view the observation side sees (S where there is no view)."""
+    view = model_observation_view(meta)
+    return int(meta["state_dim"]) if view is None else view.shape[0]
 
 
 def build_components(meta: dict, cfg) -> dict[str, nn.Module]:
     """Fresh (untrained) modules for a model description ``meta`` and a :class:`TrainConfig` ``cfg``.
 
     f_T and its teacher are conditioned on the whole state ``[S]`` and predict the ``X``
-    non-static dimensions (:class:`StateLayout`); f_Z, mu and l see the observed dimensions of s'
-    (:func:`model_observed_dims`), the autoencoder none of it.
+    non-static dimensions (:class:`StateLayout`); f_Z, mu and l see the view V s'
+    (:func:`model_observation_view`), the autoencoder none of it.
     """
     S, A = int(meta["state_dim"]), int(meta["num_actions"])
-    S_o = len(model_observed_dims(meta))
+    S_o = observation_view_dim(meta)
     x_t = StateLayout(model_state_kinds(meta)).x_dim
     obs_shape = tuple(meta["obs_shape"])
     image = is_image(meta)
@@ -234,9 +250,8 @@ class LearnedWorldModel(WorldModel):
         self.l = components["likelihood"]
         self.observation_mean = components.get("observation_mean")
         self.autoencoder = components.get("autoencoder")
-        dims = model_observed_dims(meta)
-        # f_Z, mu and l condition on s'[:, dims] (None: all of s', no copy)
-        self._observed = None if dims == tuple(range(self.state_dim)) else torch.tensor(dims, device=device)
+        view = model_observation_view(meta)
+        self._view = None if view is None else view.to(device)  # f_Z, mu and l condition on V s' (None: s' itself)
 
     def with_sampler(self, sampler: str, ode_steps: int | None = None) -> LearnedWorldModel:
         """The same weights with another sampler (``"distilled"`` or ``"diffusion"``)."""
@@ -280,8 +295,9 @@ class LearnedWorldModel(WorldModel):
         return self.layout.step(states, delta)
 
     def observed_states(self, states: torch.Tensor) -> torch.Tensor:
-        """The dimensions of ``states [B, S]`` the observation side sees: ``-> [B, S_o]``."""
-        return states if self._observed is None else states.index_select(1, self._observed)
+        """What the observation side sees of ``states [B, S]``, the view V s': ``-> [B, F]`` float32
+        (``states`` themselves where there is no view)."""
+        return states if self._view is None else states.to(torch.float32) @ self._view.T
 
     @property
     def latent_shape(self) -> tuple[int, ...]:

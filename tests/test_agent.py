@@ -7,6 +7,7 @@ import pytest
 import torch
 
 import voila
+from voila.agent import summarize
 from voila.cli import main
 from voila.experiments.evaluate import EvaluationConfig, evaluate
 
@@ -37,6 +38,41 @@ def test_run_episode_with_a_known_floor_reaches_the_goal(problem):
         assert a.next_state == b.state
     assert all(s.action in (2, 5, 8) for s in result.steps)
     assert len(result.steps[0].particles) == 500 and "ess" in result.steps[0].belief
+
+
+def test_each_step_records_how_far_the_belief_it_planned_from_was_from_the_robot(problem):
+    """belief_error of step t is |mean of b_t - s_t| (the belief handed to the planner, the state
+    the action was taken in); the totals carry the last one and the summary its median."""
+    seen = []
+
+    class Remember(voila.Planner):
+        def plan(self, belief, time_budget_s):
+            seen.append(belief.mean().clone())
+            return 4, {"time_s": 0.0}
+
+    result = voila.run_episode(problem, Remember(), problem.true_model, problem.initial_belief(300), seed=1,
+                               max_steps=5)
+    for record, mean in zip(result.steps, seen, strict=True):
+        assert record.belief_error == pytest.approx((mean.double() - torch.tensor(record.state)).abs().tolist(),
+                                                    abs=1e-5)
+    assert result.totals()["last_belief_error"] == result.steps[-1].belief_error
+    rows = [{**result.totals(), "last_belief_error": e} for e in ([1.0, 4.0], [3.0, 0.0], [2.0, 9.0], None)]
+    assert summarize(rows)["last_belief_error_median"] == [2.0, 4.0]  # episodes without a belief left out
+
+
+def test_belief_error_takes_the_circular_mean_of_angles():
+    """Particles at +-(pi - 0.1) average to pi on the circle, not to 0: a true heading of pi is 0
+    away, one of -(pi - 0.3) is 0.3 away (across the wrap); a continuous dimension uses the
+    weighted mean."""
+    import math
+
+    particles = torch.tensor([[math.pi - 0.1, 1.0], [-(math.pi - 0.1), 3.0]], dtype=torch.float64)
+    even = voila.ParticleBelief(particles, state_kinds=("angle", "continuous"))
+    assert even.error(torch.tensor([math.pi, 0.0], dtype=torch.float64)).tolist() == pytest.approx([0.0, 2.0], abs=1e-9)
+    assert even.error(torch.tensor([-(math.pi - 0.3), 2.0], dtype=torch.float64)).tolist() == pytest.approx([0.3, 0.0], abs=1e-9)
+    weighted = voila.ParticleBelief(particles, torch.tensor([0.75, 0.25], dtype=torch.float64).log(),
+                                    state_kinds=("angle", "continuous"))
+    assert weighted.error(torch.tensor([0.0, 0.0])).tolist()[1] == pytest.approx(1.5)
 
 
 def test_run_episode_stops_at_the_step_limit(problem):

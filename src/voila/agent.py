@@ -30,6 +30,7 @@ class StepRecord:
     planner_info: dict = field(default_factory=dict)  # what the planner reported (simulations, depth, time, ...)
     belief: dict = field(default_factory=dict)  # summary of the belief after the update (mean, std, ess, ...)
     particles: list | None = None  # the updated belief's particles, if recorded
+    belief_error: list[float] | None = None  # |mean of the belief the action was planned from - state| per dimension (None: an agent without a belief)
 
 
 @dataclass
@@ -68,11 +69,14 @@ class EpisodeResult:
             "undiscounted_return": self.undiscounted_return,
             "steps": self.num_steps,
             "planning_time_per_step": self.planning_time_per_step,
+            # where the last action was planned from, against where the robot was (a collision's cause)
+            "last_belief_error": self.steps[-1].belief_error if self.steps else None,
         }
 
 
 def summarize(episodes: list[dict]) -> dict:
-    """Success rate, mean and standard error of the discounted return, steps, planning time."""
+    """Success rate, mean and standard error of the discounted return, steps, planning time, and
+    the median over episodes of the last plan's belief error per dimension (None without beliefs)."""
     n = len(episodes)
     returns = [e["discounted_return"] for e in episodes]
     se = statistics.stdev(returns) / math.sqrt(n) if n > 1 else 0.0
@@ -83,7 +87,14 @@ def summarize(episodes: list[dict]) -> dict:
         "discounted_return_se": se,
         "steps_mean": statistics.fmean(e["steps"] for e in episodes),
         "planning_time_per_step_mean": statistics.fmean(e["planning_time_per_step"] for e in episodes),
+        "last_belief_error_median": _median_per_dimension([e.get("last_belief_error") for e in episodes]),
     }
+
+
+def _median_per_dimension(rows: list[list[float] | None]) -> list[float] | None:
+    """The median over the rows that are not None, per dimension (None if every row is)."""
+    rows = [r for r in rows if r]
+    return [statistics.median(column) for column in zip(*rows)] if rows else None
 
 
 def episode_start(problem: Problem, seed: int) -> tuple[torch.Tensor, torch.Generator]:
@@ -172,6 +183,7 @@ def run_episode(
     for t in range(task.max_steps if max_steps is None else max_steps):
         action, info = planner.plan(belief, planning_time_s)
         record, next_state, observation, success = simulate_step(problem, t, state, action, sim_generator)
+        record.belief_error = belief.error(state[0]).tolist()
         if not record.terminal:
             belief = belief.update(world_model, action, _for_belief(observation[0], belief), filter_config,
                                    generator=filter_generator, terminal=task.is_terminal)

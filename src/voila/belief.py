@@ -164,6 +164,17 @@ class ParticleBelief:
         centred = self.particles - self.mean()
         return ((self.weights[:, None] * centred**2).sum(dim=0)).sqrt()
 
+    def error(self, state: torch.Tensor) -> torch.Tensor:
+        """How far the belief's mean is from a true ``state [S]``, per dimension: ``-> [S]``
+        (angles: the circular mean, the difference wrapped)."""
+        kinds = self.state_kinds or ("continuous",) * self.particles.shape[1]
+        mean, _ = weighted_moments(self.particles, self.weights[:, None], kinds)
+        diff = mean - state.to(self.particles)
+        angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
+        if angles:
+            diff[angles] = wrap_angle(diff[angles])
+        return diff.abs()
+
     def summary(self) -> dict:
         """Plain-Python summary for logs: mean, std, ESS, number of particles."""
         return {
@@ -431,14 +442,8 @@ def liu_west_move(particles: torch.Tensor, log_weights: torch.Tensor, h: float,
     n, dims = particles.shape
     kinds = state_kinds or ("continuous",) * dims
     weights = log_weights.exp().to(particles.dtype)[:, None]
-    mean = (weights * particles).sum(dim=0)
+    mean, deviations = weighted_moments(particles, weights, kinds)
     angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
-    if angles:  # circular mean, deviations wrapped: a belief around +-pi is not spread over the circle
-        mean[angles] = torch.atan2((weights * particles[:, angles].sin()).sum(dim=0),
-                                   (weights * particles[:, angles].cos()).sum(dim=0))
-    deviations = particles - mean
-    if angles:
-        deviations[:, angles] = wrap_angle(deviations[:, angles])
     sd = (weights * deviations**2).sum(dim=0).sqrt()
     moved = torch.tensor([kind in ("continuous", "angle", "parameter") for kind in kinds], device=particles.device)
     shrunk = torch.tensor([kind in ("continuous", "parameter") for kind in kinds], device=particles.device)
@@ -449,6 +454,22 @@ def liu_west_move(particles: torch.Tensor, log_weights: torch.Tensor, h: float,
     if angles:
         out[:, angles] = wrap_angle(out[:, angles])
     return out
+
+
+def weighted_moments(particles: torch.Tensor, weights: torch.Tensor,
+                     kinds: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The weighted mean ``[S]`` of ``particles [N, S]`` (``weights [N, 1]``, summing to 1) and the
+    deviations from it ``[N, S]``; ``angle`` dimensions: the circular mean and wrapped deviations
+    (a belief around +-pi is not spread over the circle)."""
+    mean = (weights * particles).sum(dim=0)
+    angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
+    if angles:
+        mean[angles] = torch.atan2((weights * particles[:, angles].sin()).sum(dim=0),
+                                   (weights * particles[:, angles].cos()).sum(dim=0))
+    deviations = particles - mean
+    if angles:
+        deviations[:, angles] = wrap_angle(deviations[:, angles])
+    return mean, deviations
 
 
 def wrap_angle(theta: torch.Tensor) -> torch.Tensor:

@@ -1,8 +1,8 @@
 """Which learned part costs the planner: test episodes of a problem's split with the learned
 model, the learned f_T beside the simulator's observation model, the simulator's T beside the
 learned observation side (f_Z, l and their latents), and the simulator's model, on the same
-seeds with the evaluation's planner, filter and b_0. Prints one JSON object (and writes it with
---json).
+seeds with the evaluation's planner, filter and b_0; per variant the evaluation's summary (with
+the median belief error of the last plan). Prints one JSON object (and writes it with --json).
 
 Usage: python benchmarks/component_swap.py PROBLEM MODEL_DIR [--split S] [--episodes 10]
        [--planning-time 1.0] [--variants learned,learned_T,learned_Z,true] [--json PATH]
@@ -10,13 +10,13 @@ Usage: python benchmarks/component_swap.py PROBLEM MODEL_DIR [--split S] [--epis
 
 import argparse
 import json
-import statistics
 import time
 
 import torch
 from tqdm import tqdm
 
 import voila
+from voila.agent import summarize
 from voila.experiments.evaluate import EpisodeRunner, EpisodeSource, EvaluationConfig
 from voila.learning import load_world_model
 from voila.pomdp import CompositeWorldModel
@@ -56,13 +56,8 @@ def main() -> None:
         runner = EpisodeRunner(EpisodeSource(problem, config, models[name]))
         start = time.perf_counter()
         rows = [runner(seed) for seed in tqdm(range(args.episodes), desc=name)]
-        returns = [r["discounted_return"] for r in rows]
-        out["variants"][name] = {
-            "what": VARIANTS[name], "success_rate": statistics.mean(r["success"] for r in rows),
-            "discounted_return_mean": statistics.mean(returns),
-            "discounted_return_se": statistics.stdev(returns) / len(returns) ** 0.5 if len(returns) > 1 else None,
-            "steps_mean": statistics.mean(r["steps"] for r in rows), "wall_s": round(time.perf_counter() - start, 1),
-            "per_episode": rows}
+        out["variants"][name] = {"what": VARIANTS[name], **summarize(rows),
+                                 "wall_s": round(time.perf_counter() - start, 1), "per_episode": rows}
         print(json.dumps({name: {k: v for k, v in out["variants"][name].items() if k != "per_episode"}}), flush=True)
     text = json.dumps(out, indent=2)
     if args.json:

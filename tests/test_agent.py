@@ -73,6 +73,9 @@ def test_belief_error_takes_the_circular_mean_of_angles():
     weighted = voila.ParticleBelief(particles, torch.tensor([0.75, 0.25], dtype=torch.float64).log(),
                                     state_kinds=("angle", "continuous"))
     assert weighted.error(torch.tensor([0.0, 0.0])).tolist()[1] == pytest.approx(1.5)
+    for bad, got in ((torch.zeros(3), r"\[3\]"), (torch.tensor([math.nan, 0.0]), r"\[2\]"), ([0.0, 0.0], "list")):
+        with pytest.raises(ValueError, match=rf"a finite tensor \[2\].*got {got}"):
+            weighted.error(bad)
 
 
 def test_run_episode_stops_at_the_step_limit(problem):

@@ -167,8 +167,12 @@ class ParticleBelief:
     def error(self, state: torch.Tensor) -> torch.Tensor:
         """How far the belief's mean is from a true ``state [S]``, per dimension: ``-> [S]``
         (angles: the circular mean, the difference wrapped)."""
-        kinds = self.state_kinds or ("continuous",) * self.particles.shape[1]
-        mean, _ = weighted_moments(self.particles, self.weights[:, None], kinds)
+        S = self.particles.shape[1]
+        if not isinstance(state, torch.Tensor) or state.shape != (S,) or not bool(torch.isfinite(state).all()):
+            got = list(state.shape) if isinstance(state, torch.Tensor) else type(state).__name__
+            raise ValueError(f"the true state must be a finite tensor [{S}] (one state of this belief's dimensions), got {got}")
+        kinds = self.state_kinds or ("continuous",) * S
+        mean = weighted_mean(self.particles, self.weights[:, None], kinds)
         diff = mean - state.to(self.particles)
         angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
         if angles:
@@ -442,8 +446,11 @@ def liu_west_move(particles: torch.Tensor, log_weights: torch.Tensor, h: float,
     n, dims = particles.shape
     kinds = state_kinds or ("continuous",) * dims
     weights = log_weights.exp().to(particles.dtype)[:, None]
-    mean, deviations = weighted_moments(particles, weights, kinds)
+    mean = weighted_mean(particles, weights, kinds)
     angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
+    deviations = particles - mean
+    if angles:  # wrapped: a belief around +-pi is not spread over the circle
+        deviations[:, angles] = wrap_angle(deviations[:, angles])
     sd = (weights * deviations**2).sum(dim=0).sqrt()
     moved = torch.tensor([kind in ("continuous", "angle", "parameter") for kind in kinds], device=particles.device)
     shrunk = torch.tensor([kind in ("continuous", "parameter") for kind in kinds], device=particles.device)
@@ -456,20 +463,15 @@ def liu_west_move(particles: torch.Tensor, log_weights: torch.Tensor, h: float,
     return out
 
 
-def weighted_moments(particles: torch.Tensor, weights: torch.Tensor,
-                     kinds: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
-    """The weighted mean ``[S]`` of ``particles [N, S]`` (``weights [N, 1]``, summing to 1) and the
-    deviations from it ``[N, S]``; ``angle`` dimensions: the circular mean and wrapped deviations
-    (a belief around +-pi is not spread over the circle)."""
+def weighted_mean(particles: torch.Tensor, weights: torch.Tensor, kinds: tuple[str, ...]) -> torch.Tensor:
+    """The weighted mean ``[S]`` of ``particles [N, S]`` (``weights [N, 1]``, summing to 1), the
+    circular mean on ``angle`` dimensions."""
     mean = (weights * particles).sum(dim=0)
     angles = [j for j, kind in enumerate(kinds) if kind == "angle"]
     if angles:
         mean[angles] = torch.atan2((weights * particles[:, angles].sin()).sum(dim=0),
                                    (weights * particles[:, angles].cos()).sum(dim=0))
-    deviations = particles - mean
-    if angles:
-        deviations[:, angles] = wrap_angle(deviations[:, angles])
-    return mean, deviations
+    return mean
 
 
 def wrap_angle(theta: torch.Tensor) -> torch.Tensor:

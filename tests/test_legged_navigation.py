@@ -11,6 +11,7 @@ import torch
 
 import voila
 from voila.envs import legged_navigation as ln
+from voila.learning.data import collect_problem
 from voila.problems import Problem, Split
 from voila.problems import spec as problem_spec
 
@@ -250,6 +251,39 @@ def test_the_initial_belief_and_the_splits_draw_the_spec_start_region(problem):
         assert {tuple(row) for row in starts[:, 6:].tolist()} == allowed
 
 
+def test_the_free_region_spreads_the_robot_uniformly_over_the_arena_where_it_fits(problem):
+    g = torch.Generator().manual_seed(3)
+    n = 40000
+    s = ln.sample_start(problem.task, n, generator=g, configs=(1,), region="free").double()
+    assert s.shape == (n, 10) and not ln.collided_states(s).any()
+    assert (s[:, 4:6] == 0).all() and torch.equal(s[:, 6:], torch.tensor([[-2.0, 6.0, 3.0, -6.0]]).double().expand(n, 4))
+    # the share in each of 16 cells of the arena is the cell's free area over the whole free area
+    # (a 0.05 m lattice of configuration-1 positions, collision-tested)
+    grid = torch.arange(-9.975, 10.0, 0.05, dtype=F64)
+    gx, gy = torch.meshgrid(grid, grid, indexing="ij")
+    lattice = states(state(0.0, 0.0)).expand(gx.numel(), 10).clone()
+    lattice[:, 0], lattice[:, 1] = gx.reshape(-1), gy.reshape(-1)
+    free = ~ln.collided_states(lattice)
+    cell = lambda x, y: (((x + 10) // 5).clamp(0, 3) * 4 + ((y + 10) // 5).clamp(0, 3)).long()  # noqa: E731
+    expected = torch.bincount(cell(lattice[free, 0], lattice[free, 1]), minlength=16).double() / free.sum()
+    share = torch.bincount(cell(s[:, 0], s[:, 1]), minlength=16).double() / n
+    assert (share - expected).abs().max() < 4 * (0.08 / n) ** 0.5 + 0.003  # 4 binomial sds, the lattice's edge error
+    theta = torch.atan2(s[:, 3], s[:, 2])
+    assert torch.allclose(s[:, 2] ** 2 + s[:, 3] ** 2, torch.ones(n, dtype=F64))
+    octant = torch.bincount(((theta + math.pi) / (math.pi / 4)).long().clamp(max=7), minlength=8).double() / n
+    assert (octant - 0.125).abs().max() < 4 * (0.11 / n) ** 0.5
+    assert ln.sample_start(problem.task, 0, region="free").shape == (0, 10)
+
+
+def test_the_training_data_crosses_both_walls_and_reaches_the_goal():
+    data = collect_problem(voila.make("legged-navigation", split="train"), 5000, seed=1)
+    x, y = data.next_states[:, 0].double(), data.next_states[:, 1].double()
+    assert (x > 3.0).double().mean() > 0.15  # past wall B (from b_0's region no row gets there)
+    assert bool(ln.in_goal(x, y).any())
+    walls = {tuple(row) for row in data.states[:, 6:].tolist()}
+    assert walls == {(-2.0, 6.0, 3.0, -6.0), (-2.0, -6.0, 3.0, 6.0)}
+
+
 def test_the_heuristic_is_the_discounted_route_bound(problem):
     # past both walls the route is straight: the goal disc's top edge is at y = -5.5; 2.5 m per action at most
     s = states(state(7.5, -3.0), state(7.5, -2.9), state(7.5, -7.5), state(9.7, 0.0))
@@ -274,6 +308,8 @@ def test_bad_input_is_refused_with_what_to_fix(problem):
         ln.sample_start(problem.task, 4, configs=(1, 6))
     with pytest.raises(ValueError, match="at least one configuration"):
         ln.sample_start(problem.task, 4, configs=())
+    with pytest.raises(ValueError, match="unknown start region 'anywhere'; regions: start, free"):
+        ln.sample_start(problem.task, 4, region="anywhere")
     spec = problem_spec("legged-navigation")
     spec = dataclasses.replace(spec, splits={**spec.splits, "config9": Split("none", start_options={"configs": (9,)})})
     bad = Problem(spec=spec, task=problem.task, simulator=problem.simulator,

@@ -79,6 +79,7 @@ DISCOUNT = 0.99
 MAX_STEPS = 80
 START_X = (-9.0, -6.7)  # b_0: x ~ U[-9, -6.7], y ~ U[-2.625, 2.625], theta = 0, v = omega = 0
 START_Y = (-2.625, 2.625)
+START_REGIONS = ("start", "free")  # where sample_start puts the robot: b_0's region, or anywhere it fits
 HEURISTIC_SPEED = 1.25  # m/s: the top command 1 m/s with a 4-sigma tracking error (1.2) and lateral drift (0.2)
 
 # --- Camera ---
@@ -449,22 +450,43 @@ class LeggedNavigationWorld(WorldModel):
 
 def sample_start(
     task: Task, n: int, generator: torch.Generator | None = None, device: torch.device | str | None = None,
-    configs: Sequence[int] = tuple(CONFIGURATIONS),
+    configs: Sequence[int] = tuple(CONFIGURATIONS), region: str = "start",
 ) -> torch.Tensor:
-    """Start states: x ~ U[-9, -6.7], y ~ U[-2.625, 2.625], theta = 0, v = omega = 0, the
-    configuration uniform over ``configs`` (ids 1 .. 5): ``-> [n, 10]`` float32."""
+    """Start states, the configuration uniform over ``configs`` (ids 1 .. 5), v = omega = 0:
+    ``-> [n, 10]`` float32. ``region``: ``"start"``, b_0's x ~ U[-9, -6.7], y ~ U[-2.625, 2.625],
+    theta = 0; ``"free"``, the robot anywhere in the arena it does not collide, theta ~ U[-pi, pi)
+    (where task-agnostic data starts, so that random walks cover the whole arena: from b_0's region
+    they end against the first wall, and none crosses wall B)."""
     if not configs:
         raise ValueError(f"configs must name at least one configuration; configurations: "
                          f"{', '.join(map(str, CONFIGURATIONS))}")
+    if region not in START_REGIONS:
+        raise ValueError(f"unknown start region {region!r}; regions: {', '.join(START_REGIONS)}")
     table = torch.tensor([configuration_of(c) for c in configs])  # float32, as the start states (values exact)
     device = default_device(generator, device)
-    u = torch.rand(n, 3, generator=generator, device=device)
-    x = START_X[0] + (START_X[1] - START_X[0]) * u[:, 0]
-    y = START_Y[0] + (START_Y[1] - START_Y[0]) * u[:, 1]
-    which = (u[:, 2] * len(configs)).long().clamp(max=len(configs) - 1)
-    walls = table.to(device).index_select(0, which)
-    ones, zeros = torch.ones_like(x), torch.zeros_like(x)
-    return torch.cat([torch.stack([x, y, ones, zeros, zeros, zeros], dim=1), walls], dim=1)
+    if region == "start":
+        return _start_states(torch.rand(n, 3, generator=generator, device=device), table.to(device), START_X,
+                             START_Y, 0.0)
+    side = ARENA_HALF_SIZE - ROBOT_RADIUS
+    kept = []
+    while not kept or sum(map(len, kept)) < n:  # rejection: about 10% of the arena is taken by walls and boxes
+        states = _start_states(torch.rand(2 * n, 4, generator=generator, device=device), table.to(device),
+                               (-side, side), (-side, side), math.pi)
+        kept.append(states[~collided_states(states)])
+    return torch.cat(kept)[:n]
+
+
+def _start_states(u: torch.Tensor, table: torch.Tensor, xs: tuple[float, float], ys: tuple[float, float],
+                  theta_range: float) -> torch.Tensor:
+    """States from uniform draws ``u [n, 3 or 4]`` (x, y, configuration[, theta]): x ~ U(xs),
+    y ~ U(ys), the configuration a row of ``table [C, 4]``, theta ~ U[-theta_range, theta_range)."""
+    x = xs[0] + (xs[1] - xs[0]) * u[:, 0]
+    y = ys[0] + (ys[1] - ys[0]) * u[:, 1]
+    which = (u[:, 2] * len(table)).long().clamp(max=len(table) - 1)
+    theta = theta_range * (2 * u[:, 3] - 1) if u.shape[1] > 3 else torch.zeros_like(x)
+    zeros = torch.zeros_like(x)
+    return torch.cat([torch.stack([x, y, theta.cos(), theta.sin(), zeros, zeros], dim=1),
+                      table.index_select(0, which)], dim=1)
 
 
 @dataclass(frozen=True)
@@ -633,8 +655,8 @@ def _spec():
     from voila.problems import ProblemSpec, Split
 
     trained = ", ".join(map(str, TRAINED_CONFIGURATIONS))
-    splits = {"train": Split(f"configurations {trained} (the paper's training data)",
-                             start_options={"configs": TRAINED_CONFIGURATIONS})}
+    splits = {"train": Split(f"configurations {trained} (the paper's training data), the robot anywhere free",
+                             start_options={"configs": TRAINED_CONFIGURATIONS, "region": "free"})}
     for config in CONFIGURATIONS:
         seen = " (trained in)" if config in TRAINED_CONFIGURATIONS else ""
         splits[f"config{config}"] = Split(f"configuration {config}{seen}: {_ROUTES[config]}",

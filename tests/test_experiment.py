@@ -2,6 +2,7 @@ import json
 
 import pytest
 
+import voila
 from voila.experiments.pipeline import ExperimentConfig, run_experiment, split_episodes
 
 TINY = json.dumps({name: {"width": 32, "num_layers": 2, "steps": 40, "batch_size": 64, "warmup_steps": 5}
@@ -113,3 +114,20 @@ def test_episodes_per_split_default_to_the_split_s_own_count():
     assert split_episodes(ExperimentConfig(problem=toy.NAME), "default") == 100  # declares none
     assert split_episodes(ExperimentConfig(problem=toy.NAME, episodes=20), "slippery") == 20  # a screen
     assert split_episodes(ExperimentConfig(problem="legged-navigation"), "config3") == 50
+
+
+def test_a_dataset_whose_episodes_started_elsewhere_is_not_reused(tmp_path):
+    from voila.experiments.pipeline import _dataset
+    from voila.learning import collect_problem, load_dataset, save_dataset
+
+    data = collect_problem(voila.make("legged-navigation", split="train"), 600, seed=0)
+    assert data.header["start_options"] == {"configs": [1, 2], "region": "free"}
+    data.header["start_options"] = {"configs": [1, 2], "region": "start"}
+    save_dataset(data, tmp_path)
+    cfg = ExperimentConfig(problem="legged-navigation", transitions=600, seed=0)
+    with pytest.raises(ValueError, match=r"episodes starting with \{'configs': \[1, 2\], 'region': 'start'\}; "
+                                         r"this experiment's start with \{'configs': \[1, 2\], 'region': 'free'\}"):
+        _dataset(cfg, tmp_path)
+    data.header["start_options"] = {"configs": [1, 2], "region": "free"}
+    save_dataset(data, tmp_path)
+    assert load_dataset(tmp_path).header["start_options"] == _dataset(cfg, tmp_path).header["start_options"]

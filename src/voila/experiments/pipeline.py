@@ -59,20 +59,24 @@ class ExperimentConfig:
 
 def _dataset(cfg: ExperimentConfig, directory: Path):
     from voila.learning import collect_problem, load_dataset, save_dataset
+    from voila.learning.data import start_options_of
 
     try:
         data = load_dataset(directory)
     except FileNotFoundError:
         data = None
+    problem = make(cfg.problem, split=spec(cfg.problem).data_split)
     if data is not None:
         header = data.header
-        if (header.get("problem"), header.get("num_transitions"), header.get("seed")) == (
-            cfg.problem, cfg.transitions, cfg.seed):
+        starts = header.get("start_options", {})  # datasets written before it was recorded: none
+        if (header.get("problem"), header.get("num_transitions"), header.get("seed"), starts) == (
+            cfg.problem, cfg.transitions, cfg.seed, start_options_of(problem)):
             print(f"data: reusing {directory} ({header['num_transitions']} transitions)")
             return data
         raise ValueError(f"{directory} holds another dataset ({header.get('problem')}, "
-                         f"{header.get('num_transitions')} transitions, seed {header.get('seed')}); use a new --out")
-    problem = make(cfg.problem, split=spec(cfg.problem).data_split)
+                         f"{header.get('num_transitions')} transitions, seed {header.get('seed')}, episodes "
+                         f"starting with {starts}; this experiment's start with {start_options_of(problem)}); "
+                         "use a new --out")
     data = collect_problem(problem, cfg.transitions, seed=cfg.seed)
     save_dataset(data, directory)
     print(f"data: {cfg.transitions} transitions in {data.header['collection_time_s']:.2f} s -> {directory}")

@@ -29,6 +29,7 @@ where the shards ran. One shard is the unsharded collection.
 
 from __future__ import annotations
 
+import json
 import math
 import shlex
 import time
@@ -222,11 +223,18 @@ def collect_problem(problem, num_transitions: int, seed: int = 0, num_envs: int 
     """:func:`collect` in a :class:`~voila.problems.Problem`'s simulator, from its split's start
     states, with the spec's collection settings unless ``num_envs`` / ``episode_length`` are given."""
     spec = problem.spec
-    return collect(problem.simulator, problem.task, num_transitions, seed=seed,
+    data = collect(problem.simulator, problem.task, num_transitions, seed=seed,
                    num_envs=num_envs or spec.collect_envs,
                    episode_length=episode_length or spec.collect_episode_length, problem=problem.name,
                    start_states=problem.sample_start_states, state_kinds=problem.state_kinds, split=problem.split,
                    observation_view=spec.observation_view)
+    data.header["start_options"] = start_options_of(problem)
+    return data
+
+
+def start_options_of(problem) -> dict:
+    """The options its split's episodes start with, as a dataset header records them (JSON types)."""
+    return json.loads(json.dumps(dict(problem.spec.splits[problem.split].start_options)))
 
 
 SHARD_SEED_STRIDE = 1_000_003  # shard k of a collection seeded s collects with seed s + k * stride

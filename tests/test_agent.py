@@ -224,7 +224,8 @@ def test_lambda_is_one_for_the_true_model_and_the_problems_own_for_a_learned_one
     run = Evaluation(tempered, EvaluationConfig(model=learned, episodes=1), tmp_path / "e.json")
     assert run.header["lam"] == 2.5 and run.config.lam == 2.5
     assert Evaluation(tempered, EvaluationConfig(episodes=1)).header["lam"] == 1.0
-    assert make("target-finding").spec.learned_lam == 3.0 and fp.spec.learned_lam == 1.0
+    assert make("target-finding").spec.learned_lam == make("legged-navigation").spec.learned_lam == 3.0
+    assert fp.spec.learned_lam == 1.0
     with pytest.raises(ValueError, match="learned_lam must be > 0"):
         ProblemSpec(**{**{f.name: getattr(fp.spec, f.name) for f in dataclasses.fields(ProblemSpec)},
                        "learned_lam": 0.0})

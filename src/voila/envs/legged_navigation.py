@@ -680,6 +680,9 @@ def _spec():
         # A rendered image costs ~80 us, its exact likelihood ~60 us (2048 rows, one thread): 2048
         # simulations per iteration left 2 PORPP iterations per second; 256 leave ~15
         planner_options={"vopp": {"num_parallel_sims": 256, "min_parallel_sims": 256}},
+        # voila assess calibrates the learned l at lambda ~6 among the filter's particles; 3 plans
+        # better than 1 in the trained configurations and as well in the others (README)
+        learned_lam=3.0,
         collect_envs=500,  # 100 rounds for 50K transitions
         collect_episode_length=MAX_STEPS,
         assess_radii=(0.1, 0.3),  # metres: one sub-step at full speed, three

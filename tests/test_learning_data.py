@@ -161,6 +161,23 @@ def test_sharded_collection_merges_resumes_and_records_its_shards(tmp_path, caps
     resumed = collect_sharded(problem, 500, tmp_path / "cut", seed=3, shards=3, num_envs=16, map_shards=counting)
     assert calls == [2] and "2 of the 3 shards collected already" in capsys.readouterr().out
     assert torch.equal(resumed.observations, data.observations) and not (tmp_path / "cut" / "shards").exists()
+    # a saved shard whose episodes started elsewhere is collected again
+    calls.clear()
+    with pytest.raises(KeyboardInterrupt):
+        collect_sharded(problem, 500, tmp_path / "moved", seed=3, shards=3, num_envs=16, map_shards=counting)
+    shard = tmp_path / "moved" / "shards" / "shard-000-of-003"
+    elsewhere = load_dataset(shard)
+    elsewhere.header["start_options"] = {"region": "elsewhere"}
+    save_dataset(elsewhere, shard)
+    redone = []
+
+    def recording(problem, todo, num_envs, episode_length):
+        for k, n, s in todo:
+            redone.append(k)
+            yield k, collect_problem(problem, n, s, num_envs, episode_length)
+
+    moved = collect_sharded(problem, 500, tmp_path / "moved", seed=3, shards=3, num_envs=16, map_shards=recording)
+    assert redone == [0, 2] and torch.equal(moved.observations, data.observations)
     # a header whose shard count is not one is refused on load
     bad = dict(loaded.header, shards=0)
     with pytest.raises(CorruptFileError, match="shards is 0"):

@@ -221,7 +221,8 @@ def collect(
 def collect_problem(problem, num_transitions: int, seed: int = 0, num_envs: int | None = None,
                     episode_length: int | None = None) -> Dataset:
     """:func:`collect` in a :class:`~voila.problems.Problem`'s simulator, from its split's start
-    states, with the spec's collection settings unless ``num_envs`` / ``episode_length`` are given."""
+    states, with the spec's collection settings unless ``num_envs`` / ``episode_length`` are given;
+    the header records the split's ``start_options`` (:func:`start_options_of`)."""
     spec = problem.spec
     data = collect(problem.simulator, problem.task, num_transitions, seed=seed,
                    num_envs=num_envs or spec.collect_envs,
@@ -288,8 +289,8 @@ def collect_sharded(problem, num_transitions: int, directory: str | Path, seed: 
         except (FileNotFoundError, CorruptFileError):
             continue
         h = part.header
-        if (h.get("problem"), h.get("split"), h.get("num_transitions"), h.get("seed")) == (
-                problem.name, problem.split, size, shard_seed):
+        if (h.get("problem"), h.get("split"), h.get("num_transitions"), h.get("seed"), h.get("start_options", {})) == (
+                problem.name, problem.split, size, shard_seed, start_options_of(problem)):
             parts[k] = part
     todo = [(k, size, shard_seed) for k, (size, shard_seed) in enumerate(plan) if k not in parts]
     if parts:

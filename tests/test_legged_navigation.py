@@ -83,17 +83,19 @@ def test_the_goal_floor_is_green_when_in_view_and_only_then():
     assert greenish(towards).sum() > 10 and greenish(away).sum() == 0
 
 
-def test_a_move_into_a_wall_collides_at_the_first_overlapping_substep(problem):
+def test_a_move_into_a_wall_collides_at_the_first_overlapping_substep_and_is_carried_into_it(problem):
     # wall A's face at x = -2.15: the disc touches it once x > -2.55. Start so that sub-step 8
     # is the first to overlap; the end of the action (1.7 m on) would be past the wall's far side.
-    k = 8
+    # The collided robot moves on COLLISION_CARRY_SUBSTEPS (4) sub-steps, all inside the wall's band.
+    k, carry = 8, ln.COLLISION_CARRY_SUBSTEPS
     x0 = -2.55 - (travelled(k - 1) + travelled(k)) / 2
     assert x0 + travelled(20) - 0.4 > -1.85  # an end-point check alone would miss the wall
+    assert carry == 4 and x0 + travelled(k + carry) < -1.85 + 0.4  # still overlapping after the carry
     s = states(state(x0, 0.0), state(x0 - 5, 0.0))
     a = torch.zeros(2, dtype=torch.long)
     nxt = ln.transition(s, a, nominal(2))
-    assert math.isclose(float(nxt[0, 0]), x0 + travelled(k), abs_tol=1e-12)
-    assert math.isclose(float(nxt[0, 4]), 1 - math.exp(-k / 3), abs_tol=1e-12)  # v at that sub-step
+    assert math.isclose(float(nxt[0, 0]), x0 + travelled(k + carry), abs_tol=1e-12)
+    assert math.isclose(float(nxt[0, 4]), 1 - math.exp(-(k + carry) / 3), abs_tol=1e-12)  # v at that sub-step
     assert math.isclose(float(nxt[1, 0]), x0 - 5 + travelled(20), abs_tol=1e-12)
     assert problem.task.reward(s, a, nxt).tolist() == [-500.0, -1.0]
     assert problem.task.is_terminal(nxt).tolist() == [True, False]
@@ -104,12 +106,25 @@ def test_a_move_into_a_wall_collides_at_the_first_overlapping_substep(problem):
     assert torch.equal(ln.transition(collided, a[:1], nominal(1)), collided)
 
 
+def test_a_grazing_collision_is_carried_only_while_the_robot_still_overlaps(problem):
+    # moving along +x at 1 m/s, 0.395 m above the top end of wall A's lower piece (y = 4.5, the
+    # wall's x in [-2.15, -1.85]): the disc overlaps it for x in (-2.2132, -1.7868). Sub-step 8
+    # reaches x = -2.15 (the first overlap), the carry -2.05, -1.95, -1.85; -1.75 would be free.
+    s = states(state(-2.95, 4.895, v=1.0))
+    a = torch.zeros(1, dtype=torch.long)
+    nxt = ln.transition(s, a, nominal(1))
+    assert math.isclose(float(nxt[0, 0]), -1.85, abs_tol=1e-9)
+    assert problem.task.reward(s, a, nxt).tolist() == [-500.0]
+    assert ln.collided_states(nxt).tolist() == [True]
+
+
 def test_the_boundary_and_the_obstacles_collide_too(problem):
     # facing the right boundary 1 m away (disc edge at 9.4), and the box at (-5, 4) from 1.5 m below
     s = states(state(9.0, 0.0), state(-5.0, 2.0, math.pi / 2))
     nxt = ln.transition(s, torch.zeros(2, dtype=torch.long), nominal(2))
     assert problem.task.reward(s, torch.zeros(2, dtype=torch.long), nxt).tolist() == [-500.0, -500.0]
-    assert 9.6 < float(nxt[0, 0]) < 9.75 and 3.1 < float(nxt[1, 1]) < 3.25
+    # carried on into the contact band: the boundary's centre stays in the arena (x <= 10)
+    assert 9.9 < float(nxt[0, 0]) <= 10.0 and 3.4 < float(nxt[1, 1]) < 3.65
 
 
 def test_entering_the_goal_stops_the_robot_there_with_the_goal_reward(problem):
@@ -346,3 +361,4 @@ def test_stumble_shares_read_the_spec_s_mixture_from_the_simulator(problem):
     # steps also fall below 85% of the command (1 + N(0, 0.05^2) < 0.85 after tracking from rest)
     assert shares["slow steps on the rough strip"] == pytest.approx(0.40, abs=0.025)
     assert shares["slow steps off it"] == pytest.approx(0.15, abs=0.02)
+

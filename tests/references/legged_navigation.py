@@ -1,15 +1,16 @@
 """A plain scalar LeggedNavigation written from the spec (shared/specs/legged_navigation.md), one
 state at a time in Python floats and ``math``, to check the batched simulator against.
 
-Only the choices the spec leaves open are read from the module: the colours, the darkening law
-and the order of the transition's noise draws (its docstring). The geometry is built here as
+Only the choices the spec leaves open are read from the module: the colours, the darkening law,
+how far a collided robot is carried on into the obstacle and the order of the transition's noise
+draws (its docstring). The geometry is built here as
 line segments (the batched renderer uses slabs of boxes) and the projection divides by depth
 (the batched one compares depths against a per-row table).
 """
 
 import math
 
-from voila.envs.legged_navigation import COLOURS, DARKENING_FLOOR, DARKENING_LENGTH_M
+from voila.envs.legged_navigation import COLLISION_CARRY_SUBSTEPS, COLOURS, DARKENING_FLOOR, DARKENING_LENGTH_M
 
 CONFIGS = {1: (-2.0, 6.0, 3.0, -6.0), 2: (-2.0, -6.0, 3.0, 6.0), 3: (-2.0, 0.0, 3.0, 0.0),
            4: (-3.0, 4.5, 2.0, -4.5), 5: (-2.0, -5.0, 3.5, 7.0)}
@@ -60,16 +61,24 @@ def step(state, action, noise):
         v_star, w_star = v_cmd * (0.3 + 0.4 * u_stumble), w_cmd + 0.3 * z_w
     drift = 0.05 * z_drift
     theta = math.atan2(s, c)
+    def substep(x, y, theta, v, w):
+        v = v_star + (v - v_star) * math.exp(-0.1 / 0.3)
+        w = w_star + (w - w_star) * math.exp(-0.1 / 0.3)
+        return (x + 0.1 * (v * math.cos(theta) - drift * math.sin(theta)),
+                y + 0.1 * (v * math.sin(theta) + drift * math.cos(theta)), theta + 0.1 * w, v, w)
+
     done = collided(x, y, walls) or in_goal(x, y)
     for _ in range(20):
         if done:
             break
-        v = v_star + (v - v_star) * math.exp(-0.1 / 0.3)
-        w = w_star + (w - w_star) * math.exp(-0.1 / 0.3)
-        x, y = (x + 0.1 * (v * math.cos(theta) - drift * math.sin(theta)),
-                y + 0.1 * (v * math.sin(theta) + drift * math.cos(theta)))
-        theta = theta + 0.1 * w
+        x, y, theta, v, w = substep(x, y, theta, v, w)
         done = collided(x, y, walls) or in_goal(x, y)
+    if collided(x, y, walls) and not collided(*state[:2], walls):
+        for _ in range(COLLISION_CARRY_SUBSTEPS):  # carried on while the next pose still overlaps
+            nxt = substep(x, y, theta, v, w)
+            if not collided(nxt[0], nxt[1], walls) or abs(nxt[0]) > 10 or abs(nxt[1]) > 10:
+                break
+            x, y, theta, v, w = nxt
     nxt = [x, y, math.cos(theta), math.sin(theta), v, w, *walls]
     if collided(x, y, walls):
         return nxt, -500.0, True

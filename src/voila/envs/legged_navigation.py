@@ -11,13 +11,16 @@ tracking error (nominal gait or stumble, a lateral drift). Observations: uint8 i
 ``[B, 3, 32, 32]`` from a ray-cast pinhole camera, a global brightness factor and pixel noise.
 
 Collision and goal are stored in s' itself, so that the task reads them from (s, a, s'): the
-motion stops at the first sub-step whose pose overlaps a wall, box or the boundary (the robot
-is left there, overlapping: :func:`collides` of s' is true) or lies in the goal disc
-(:func:`in_goal` of s'). A terminal state is absorbing (s' = s). The two never coincide: every
+motion stops at the first sub-step whose pose lies in the goal disc (:func:`in_goal` of s') or
+overlaps a wall, box or the boundary; a collided robot is carried on along its path for up to
+``COLLISION_CARRY_SUBSTEPS`` more sub-steps while it still overlaps (:func:`collides` of s' is
+true), its centre in the arena, so that s' lies inside the obstacle's contact band rather than
+on its edge and a learned f_T's errors of a few centimetres do not turn a collision into a free
+move. A terminal state is absorbing (s' = s). The two never coincide: every
 point of the goal disc is at least 0.5 m from the boundary and 2.5 m from the nearest box.
 
-The choices the spec leaves open are the module constants ``COLOURS``, ``DARKENING_FLOOR`` and
-``DARKENING_LENGTH_M``. All computations run in the dtype and on the device of the input states.
+The choices the spec leaves open are the module constants ``COLOURS``, ``DARKENING_FLOOR``,
+``DARKENING_LENGTH_M`` and ``COLLISION_CARRY_SUBSTEPS``. All computations run in the dtype and on the device of the input states.
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ ACTION_DURATION = 2.0  # s, each action is held this long
 SUBSTEP = 0.1  # s
 NUM_SUBSTEPS = 20  # ACTION_DURATION / SUBSTEP
 TRACKING_TIME_CONSTANT = 0.3  # s, first-order velocity tracking
+COLLISION_CARRY_SUBSTEPS = 4  # a collided robot moves on this many sub-steps while it still overlaps (0.4 m at 1 m/s)
 NOMINAL_PROB = 0.85  # probability of the nominal gait off the rough strip
 NOMINAL_PROB_ROUGH = 0.6  # ... and on it (where the action starts)
 NOMINAL_V_SCALE_SD = 0.05  # nominal: v scaled by 1 + N(0, 0.05^2)
@@ -214,8 +218,10 @@ def transition(states: torch.Tensor, actions: torch.Tensor, noise: torch.Tensor)
     0.3 z_omega. Lateral (body-left) velocity u = 0.05 z_drift. Each of the 20 sub-steps (dt = 0.1):
     v <- v* + (v - v*) exp(-dt / 0.3) (exact first-order tracking, omega alike), then
     x += dt (v cos theta - u sin theta), y += dt (v sin theta + u cos theta), theta += dt omega.
-    The motion stops after the first sub-step whose pose collides or lies in the goal (the state
-    is kept there); a terminal state is returned unchanged. theta is read as atan2(sin, cos), so
+    The motion stops after the first sub-step whose pose lies in the goal or collides; a
+    collided pose moves on, with the same updates, for up to COLLISION_CARRY_SUBSTEPS sub-steps
+    and stops before the first that no longer collides or whose centre leaves the arena. A
+    terminal state is returned unchanged. theta is read as atan2(sin, cos), so
     (cos, sin) of any scale are accepted (a learned model's, a roughened particle's); s' has unit ones.
     """
     dtype = states.dtype
@@ -234,17 +240,27 @@ def transition(states: torch.Tensor, actions: torch.Tensor, noise: torch.Tensor)
     lateral = DRIFT_SD * z_drift
     decay = math.exp(-SUBSTEP / TRACKING_TIME_CONSTANT)
     terminal = collides(x, y, boxes) | in_goal(x, y)
-    done = terminal
-    for _ in range(NUM_SUBSTEPS):
+    moving, collided = ~terminal, torch.zeros_like(terminal)
+    carried = torch.zeros_like(x, dtype=torch.int32)  # sub-steps moved since the first collision
+    for substep in range(NUM_SUBSTEPS + COLLISION_CARRY_SUBSTEPS):
+        if substep >= NUM_SUBSTEPS and not bool(moving.any()):
+            break
         v_new = v_target + (v - v_target) * decay
         w_new = w_target + (w - w_target) * decay
         cos_t, sin_t = torch.cos(theta), torch.sin(theta)
         x_new = x + SUBSTEP * (v_new * cos_t - lateral * sin_t)
         y_new = y + SUBSTEP * (v_new * sin_t + lateral * cos_t)
         theta_new = theta + SUBSTEP * w_new
-        x, y, theta = select(done, x, x_new), select(done, y, y_new), select(done, theta, theta_new)
-        v, w = select(done, v, v_new), select(done, w, w_new)
-        done = done | collides(x, y, boxes) | in_goal(x, y)
+        hit = collides(x_new, y_new, boxes)
+        hit_inside = hit & (x_new.abs() <= ARENA_HALF_SIZE) & (y_new.abs() <= ARENA_HALF_SIZE)
+        # a free robot moves for the action's sub-steps; a collided one only into poses that still
+        # collide, its centre in the arena
+        step = moving & ((~collided | hit_inside) if substep < NUM_SUBSTEPS else (collided & hit_inside))
+        x, y, theta = select(step, x_new, x), select(step, y_new, y), select(step, theta_new, theta)
+        v, w = select(step, v_new, v), select(step, w_new, w)
+        carried = carried + (step & collided).to(torch.int32)
+        collided = collided | (step & hit)
+        moving = step & ~in_goal(x_new, y_new) & (carried < COLLISION_CARRY_SUBSTEPS)
     moved = torch.stack([x, y, torch.cos(theta), torch.sin(theta), v, w], dim=1)
     return torch.cat([select(terminal[:, None], states[:, :6], moved), walls], dim=1)
 

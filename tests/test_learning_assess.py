@@ -368,3 +368,48 @@ def test_filter_temperature_is_one_for_the_exact_model_and_k_for_a_k_times_sharp
     assert 0.7 < rep["exact"]["lam"] < 1.4, rep
     assert 1.4 < rep["sharp"]["lam"] < 2.8, rep
     assert not rep["exact"]["at_grid_edge"]
+
+
+class WallBlind(Shifted):
+    """LeggedNavigation's exact likelihood scored as if the walls were configuration 1's, plus
+    ``bonus`` for a candidate whose walls are configuration 1's (a likelihood that ignores the
+    walls it is given and prefers the training ones)."""
+
+    def __init__(self, world: WorldModel, bonus: float):
+        super().__init__(world, (0.0,) * world.state_dim)
+        self.bonus = bonus
+
+    def log_likelihood(self, next_states, actions, observations):
+        from voila.envs.legged_navigation import CONFIGURATIONS
+        first = torch.tensor(CONFIGURATIONS[1], dtype=next_states.dtype)
+        is_first = (next_states[:, 6:] == first).all(dim=1).to(next_states.dtype)
+        blind = next_states.clone()
+        blind[:, 6:] = first
+        return self.world.log_likelihood(blind, actions, observations) + self.bonus * is_first
+
+
+def test_static_posterior_tells_the_exact_likelihood_from_one_blind_to_the_walls():
+    """The simulator scored as the model at lambda 1 matches the exact column (in float32), and tells
+    the configurations apart; one that ignores the walls ties all five (mass 1/5, never strictly
+    first); one that also prefers configuration 1 is always right there and never elsewhere.
+    FloorPositioning has no static dimensions: the reason is reported."""
+    from voila.learning.assess import static_posterior
+
+    problem = voila.make("legged-navigation", split="config1")
+    exact = static_posterior(problem.simulator, problem, transitions=200, seed=3, lam=1.0)
+    assert exact["values"] == 5
+    for split in problem.spec.eval_splits:
+        row = exact[split]
+        assert row["rows"] > 100 and row["learned"]["true_first"] == row["exact"]["true_first"], (split, row)
+        assert row["learned"]["true_mass"] == pytest.approx(row["exact"]["true_mass"], abs=1e-5), (split, row)
+        assert row["exact"]["true_mass"] > 0.4 and row["exact"]["true_first"] > 0.2, (split, row)
+    blind = static_posterior(WallBlind(problem.simulator, 0.0), problem, transitions=200, seed=3, lam=1.0)
+    preferring = static_posterior(WallBlind(problem.simulator, 10.0), problem, transitions=200, seed=3, lam=1.0)
+    for split in problem.spec.eval_splits:
+        assert blind[split]["learned"]["true_first"] == 0.0
+        assert blind[split]["learned"]["true_mass"] == pytest.approx(0.2, abs=1e-9)
+        expected = 1.0 if split == "config1" else 0.0
+        assert preferring[split]["learned"]["true_first"] == expected, split
+        assert preferring[split]["learned"]["true_mass"] == pytest.approx(expected, abs=1e-3), split
+    fp = voila.make("floor-positioning")
+    assert "no static state dimensions" in static_posterior(fp.simulator, fp, transitions=10, seed=0, lam=1.0)

@@ -36,7 +36,8 @@ particles the filter weighs (:func:`filter_temperature`), which is what to plan 
 Also: image models' autoencoder reconstruction error; the problem's own statistics of
 transitions (``ProblemSpec.transition_statistics``, e.g. the share of stumbles), learned against
 simulated; and per evaluation split, how often f_T lets through a move the simulator ends in
-failure (a wall of a configuration the data may never have shown) and ends a free one.
+failure (a wall of a configuration the data may never have shown) and ends a free one, and how
+well l picks the true value of the static dimensions (the world configuration) among b_0's.
 """
 
 from __future__ import annotations
@@ -538,6 +539,65 @@ def terminal_agreement(model: WorldModel, problem: Problem, transitions: int, se
     return out
 
 
+def static_posterior(model: WorldModel, problem: Problem, transitions: int, seed: int, lam: float,
+                     max_values: int = 16) -> dict | str:
+    """Per evaluation split: how well l tells the world's static state dimensions (``state_kinds``
+    "static": LeggedNavigation's wall configuration) from one observation, as the filter asks it.
+    ``transitions`` random-policy moves in the split's simulator; each non-terminal s' is paired
+    with every distinct value b_0 draws for its static dimensions (the true one among them), and
+    each scored on the move's observation. Reported: the share of rows where the true value scores
+    strictly highest, and the mean posterior mass on it, softmax over the values of l / ``lam``
+    (the problem's learned lambda), beside the simulator's exact likelihood at 1 where it has one
+    (values no observation tells apart tie there and share the mass: what one observation can tell;
+    an l surer than that scores above it where it breaks the ties the right way).
+    A string with the reason where the problem has no static dimensions or b_0 draws more than
+    ``max_values`` distinct values."""
+    from voila.learning.data import collect_problem
+    from voila.problems import make
+
+    static = [i for i, k in enumerate(problem.spec.state_kinds) if k == "static"]
+    if not static:
+        return f"{problem.name} has no static state dimensions"
+    b0 = problem.task.sample_initial_states(1024, torch.Generator().manual_seed(seed))
+    values = b0[:, static].unique(dim=0)
+    if len(values) > max_values:
+        return f"b_0 draws {len(values)} distinct values of the static dimensions (more than {max_values})"
+    V = len(values)
+    out = {"values": V, "lam": lam, "transitions_per_split": transitions}
+    for k, split in enumerate(problem.spec.eval_splits):
+        world = make(problem.name, split=split)
+        if world.simulator.state_dim != model.state_dim:
+            out[split] = {"skipped": f"the split's world has {world.simulator.state_dim}-D states, the model "
+                                     f"{model.state_dim}-D"}
+            continue
+        data = collect_problem(world, transitions, seed=seed + k, num_envs=min(256, transitions))
+        live = ~world.task.is_terminal(data.next_states.double())
+        s, a, o = data.next_states[live], data.actions[live], data.observations[live]
+        truth = (s[:, None, static] == values[None].to(s.dtype)).all(dim=2).to(torch.float64).argmax(dim=1)
+        candidates = _repeat(s, V).clone()
+        candidates[:, static] = values.to(s.dtype).repeat(len(s), 1)
+        a_c, o_c = _repeat(a, V), _repeat(o, V)
+        row = {"rows": int(live.sum())}
+        scorers = {"learned": (model, lam)}
+        if has_exact_likelihood(world.simulator, data):
+            scorers["exact"] = (world.simulator, 1.0)
+        for name, (scorer, temperature) in scorers.items():
+            with torch.inference_mode(), unchecked():
+                cand = candidates.double() if name == "exact" else candidates
+                scores = scorer.log_likelihood(cand, a_c, o_c).view(-1, V).double()
+            true_score = scores.gather(1, truth[:, None]).squeeze(1)
+            others = scores.scatter(1, truth[:, None], float("-inf")).amax(dim=1)
+            mass = torch.softmax(scores / temperature, dim=1).gather(1, truth[:, None]).squeeze(1)
+            row[name] = {"true_first": float((true_score > others).double().mean()),
+                         "true_mass": float(mass.mean())}
+        out[split] = row
+    out["about"] = ("split -> over the split's random-policy s' (non-terminal), each scored under every value b_0 "
+                    "draws for the static dimensions: the share where the true value scores strictly highest and "
+                    "the mean posterior mass softmax(l / lam) on it; exact: the simulator's likelihood at 1, whose "
+                    "ties (values no observation tells apart) share the mass: what one observation can tell")
+    return out
+
+
 def twin_ratios(scorer: WorldModel, simulator: WorldModel, held: Dataset, twin, observations: int, exact: bool,
                 seed: int, draws: int = 64) -> dict[str, torch.Tensor | None]:
     """Per held-out pair (s', twin(s')) that no observation tells apart (see :func:`twin_calibration`):
@@ -632,6 +692,14 @@ def fidelity_table(report: dict, obs_names: tuple[str, ...] = ()) -> str:
         if isinstance(v, dict) and v.get("failures_let_through") is not None:
             rows.append(("f_T", f"failed moves (collisions) let through, {split} ({v['failures']} moves)",
                          f"{v['failures_let_through']:.1%}", "", f"{v['failures_let_through_simulator']:.1%}"))
+    post = report.get("static_posterior")
+    for split, v in (post.items() if isinstance(post, dict) else ()):
+        if isinstance(v, dict) and "learned" in v:
+            exact = v.get("exact")
+            rows.append(("l", f"the true static dimensions (world) among b_0's {post['values']}, {split}: first, "
+                              f"posterior mass at lambda {post['lam']:g} ({v['rows']} observations)",
+                         f"{v['learned']['true_first']:.1%}, {v['learned']['true_mass']:.1%}", "",
+                         "-" if exact is None else f"{exact['true_first']:.1%}, {exact['true_mass']:.1%}"))
     free = report["transition_support"].get("free_moves_within", {})
     for r, v in free.items():
         rows.append(("f_T", f"free moves within {r} of the simulator's", f"{v['learned']:.1%}", "", f"{v['simulator']:.1%}"))
@@ -711,5 +779,6 @@ def assess(model: LearnedWorldModel, problem: Problem, held: Dataset, conditions
                                   if spec.transition_statistics else
                                   f"{spec.name} declares no transition statistics (ProblemSpec.transition_statistics)"),
         "terminal_agreement": terminal_agreement(model, problem, terminal_transitions, seed + 31),
+        "static_posterior": static_posterior(model, problem, terminal_transitions, seed + 37, spec.learned_lam),
         "assess_time_s": round(time.perf_counter() - t0, 3),
     }

@@ -16,11 +16,12 @@ overlaps a wall, box or the boundary; a collided robot is carried on along its p
 ``COLLISION_CARRY_SUBSTEPS`` more sub-steps while it still overlaps (:func:`collides` of s' is
 true), its centre in the arena, so that s' lies inside the obstacle's contact band rather than
 on its edge and a learned f_T's errors of a few centimetres do not turn a collision into a free
-move. A terminal state is absorbing (s' = s). The two never coincide: every
-point of the goal disc is at least 0.5 m from the boundary and 2.5 m from the nearest box.
+move. A terminal state is absorbing (s' = s). The two never coincide: every point of the goal
+disc is at least 0.5 m from the boundary and 2.5 m from the nearest box.
 
 The choices the spec leaves open are the module constants ``COLOURS``, ``DARKENING_FLOOR``,
-``DARKENING_LENGTH_M`` and ``COLLISION_CARRY_SUBSTEPS``. All computations run in the dtype and on the device of the input states.
+``DARKENING_LENGTH_M`` and ``COLLISION_CARRY_SUBSTEPS``. All computations run in the dtype and on
+the device of the input states.
 """
 
 from __future__ import annotations
@@ -240,27 +241,29 @@ def transition(states: torch.Tensor, actions: torch.Tensor, noise: torch.Tensor)
     lateral = DRIFT_SD * z_drift
     decay = math.exp(-SUBSTEP / TRACKING_TIME_CONSTANT)
     terminal = collides(x, y, boxes) | in_goal(x, y)
-    moving, collided = ~terminal, torch.zeros_like(terminal)
-    carried = torch.zeros_like(x, dtype=torch.int32)  # sub-steps moved since the first collision
-    for substep in range(NUM_SUBSTEPS + COLLISION_CARRY_SUBSTEPS):
-        if substep >= NUM_SUBSTEPS and not bool(moving.any()):
-            break
-        v_new = v_target + (v - v_target) * decay
-        w_new = w_target + (w - w_target) * decay
+
+    def advance(x, y, theta, v, w):
+        """One sub-step of every row: ``5 x [B] -> 5 x [B]``."""
+        v = v_target + (v - v_target) * decay
+        w = w_target + (w - w_target) * decay
         cos_t, sin_t = torch.cos(theta), torch.sin(theta)
-        x_new = x + SUBSTEP * (v_new * cos_t - lateral * sin_t)
-        y_new = y + SUBSTEP * (v_new * sin_t + lateral * cos_t)
-        theta_new = theta + SUBSTEP * w_new
-        hit = collides(x_new, y_new, boxes)
-        hit_inside = hit & (x_new.abs() <= ARENA_HALF_SIZE) & (y_new.abs() <= ARENA_HALF_SIZE)
-        # a free robot moves for the action's sub-steps; a collided one only into poses that still
-        # collide, its centre in the arena
-        step = moving & ((~collided | hit_inside) if substep < NUM_SUBSTEPS else (collided & hit_inside))
-        x, y, theta = select(step, x_new, x), select(step, y_new, y), select(step, theta_new, theta)
-        v, w = select(step, v_new, v), select(step, w_new, w)
-        carried = carried + (step & collided).to(torch.int32)
-        collided = collided | (step & hit)
-        moving = step & ~in_goal(x_new, y_new) & (carried < COLLISION_CARRY_SUBSTEPS)
+        return (x + SUBSTEP * (v * cos_t - lateral * sin_t), y + SUBSTEP * (v * sin_t + lateral * cos_t),
+                theta + SUBSTEP * w, v, w)
+
+    done = terminal
+    for _ in range(NUM_SUBSTEPS):
+        pose = advance(x, y, theta, v, w)
+        x, y, theta, v, w = (select(done, old, new) for old, new in zip((x, y, theta, v, w), pose))
+        done = done | collides(x, y, boxes) | in_goal(x, y)
+    # a collided robot stands still from its first overlapping sub-step on, so carrying it on now
+    # moves it as if it had gone on then: while each next pose still overlaps, its centre in the arena
+    carrying = collides(x, y, boxes) & ~terminal
+    for _ in range(COLLISION_CARRY_SUBSTEPS):
+        pose = advance(x, y, theta, v, w)
+        px, py = pose[0], pose[1]
+        carrying = (carrying & collides(px, py, boxes) & (px.abs() <= ARENA_HALF_SIZE)
+                    & (py.abs() <= ARENA_HALF_SIZE))
+        x, y, theta, v, w = (select(carrying, new, old) for old, new in zip((x, y, theta, v, w), pose))
     moved = torch.stack([x, y, torch.cos(theta), torch.sin(theta), v, w], dim=1)
     return torch.cat([select(terminal[:, None], states[:, :6], moved), walls], dim=1)
 

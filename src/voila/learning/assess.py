@@ -573,11 +573,14 @@ def static_posterior(model: WorldModel, problem: Problem, transitions: int, seed
         data = collect_problem(world, transitions, seed=seed + k, num_envs=min(256, transitions))
         live = ~world.task.is_terminal(data.next_states.double())
         s, a, o = data.next_states[live], data.actions[live], data.observations[live]
+        row = {"rows": int(live.sum())}
+        if not row["rows"]:
+            out[split] = row | {"skipped": "every move of the split ended the episode"}
+            continue
         truth = (s[:, None, static] == values[None].to(s.dtype)).all(dim=2).to(torch.float64).argmax(dim=1)
         candidates = _repeat(s, V).clone()
         candidates[:, static] = values.to(s.dtype).repeat(len(s), 1)
         a_c, o_c = _repeat(a, V), _repeat(o, V)
-        row = {"rows": int(live.sum())}
         scorers = {"learned": (model, lam)}
         if has_exact_likelihood(world.simulator, data):
             scorers["exact"] = (world.simulator, 1.0)

@@ -57,6 +57,8 @@ def test_batched_step_equals_scalar_reference(problem):
     assert torch.equal(next_states, exp_next)
     assert torch.equal(rewards, torch.tensor([e[2] for e in expected], dtype=torch.float64))
     assert torch.equal(terminal, torch.tensor([e[3] for e in expected]))
+    together = problem.task.reward_and_terminal(all_states, actions, next_states)  # the planner's one call
+    assert torch.equal(together[0], rewards) and torch.equal(together[1], terminal)
     # the sample exercises every outcome: blocked moves, goal entries and false-goal penalties
     assert (next_states == all_states).all(1).sum() > 1000
     assert terminal.sum() > 50

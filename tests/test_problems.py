@@ -94,6 +94,8 @@ def test_every_interface_method_has_the_documented_shape_and_dtype(spec):
     assert reward.shape == (B,) and reward.is_floating_point()
     for flags in (task.is_terminal(nxt), task.is_success(nxt)):
         assert flags.shape == (B,) and flags.dtype == torch.bool
+    together = task.reward_and_terminal(states, actions, nxt)  # what planners call: the same two answers
+    assert torch.equal(together[0], reward) and torch.equal(together[1], task.is_terminal(nxt))
     if task.heuristic_value is not None:
         h = task.heuristic_value(nxt)
         assert h.shape == (B,) and torch.isfinite(h).all()

@@ -127,8 +127,8 @@ def simulate_step(
     task, simulator = problem.task, problem.simulator
     actions = torch.tensor([action])
     next_state = simulator.sample_next_states(state, actions, generator=generator)
-    reward = float(task.reward(state, actions, next_state)[0])
-    terminal = bool(task.is_terminal(next_state)[0])
+    reward, terminal = task.reward_and_terminal(state, actions, next_state)
+    reward, terminal = float(reward[0]), bool(terminal[0])
     observation = simulator.sample_observations(next_state, actions, generator=generator)
     record = StepRecord(
         t=t,

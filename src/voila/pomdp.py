@@ -213,6 +213,14 @@ class Task(abc.ABC):
     def is_terminal(self, next_states: torch.Tensor) -> torch.Tensor:
         """Whether the episode ends on entering s': ``[B, S] -> [B]`` bool."""
 
+    def reward_and_terminal(
+        self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """R(s, a, s') and whether the episode ends on entering s', in one call: ``[B, S], [B], [B, S]
+        -> [B] float, [B] bool``. Default: :meth:`reward` and :meth:`is_terminal`; a task whose
+        reward already tests termination overrides it to test once (planners call it every level)."""
+        return self.reward(states, actions, next_states), self.is_terminal(next_states)
+
     def is_success(self, next_states: torch.Tensor) -> torch.Tensor:
         """Whether s' completes the task: ``[B, S] -> [B]`` bool. Default: termination is success."""
         return self.is_terminal(next_states)

@@ -82,8 +82,8 @@ class ProblemVectorEnv:
         """``actions [N]`` -> (o ``[N, O]``, r ``[N]`` float32, terminated ``[N]``, truncated ``[N]`` bool)."""
         task, simulator = self.problem.task, self.problem.simulator
         next_states = simulator.sample_next_states(self.states, actions, generator=self.generator)
-        rewards = task.reward(self.states, actions, next_states).to(torch.float32)
-        terminated = task.is_terminal(next_states).to(torch.bool)
+        rewards, terminated = task.reward_and_terminal(self.states, actions, next_states)
+        rewards, terminated = rewards.to(torch.float32), terminated.to(torch.bool)
         observations = simulator.sample_observations(next_states, actions, generator=self.generator)
         self.states, self.steps = next_states.double(), self.steps + 1
         truncated = ~terminated & (self.steps >= self.max_steps)

@@ -230,8 +230,10 @@ class FloorPositioningTask(Task):
         x, y = columns(next_states)
         return in_goal(x, y, y <= MIDDLE_WALL_Y, self.true_goals)
 
-    def reward(self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
-        """R(s, a, s'): ``[B, 2], [B], [B, 2] -> [B]``."""
+    def reward_and_terminal(
+        self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """R(s, a, s') and the goal test of s' (the reward's own): ``[B, 2], [B], [B, 2] -> [B], [B] bool``."""
         check_states(states, 2)
         check_actions(actions, NUM_ACTIONS, states.shape[0])
         check_states(next_states, 2, "next_states")
@@ -241,7 +243,12 @@ class FloorPositioningTask(Task):
         entered_false = in_goal(attempted_x, attempted_y, lower, self.false_goals)
         entered_false &= ~in_goal(x, y, lower, self.false_goals)
         ongoing = self.step_reward + self.false_goal_reward * entered_false.to(states.dtype)
-        return select(self.is_terminal(next_states), torch.full_like(ongoing, self.goal_reward), ongoing)
+        terminal = self.is_terminal(next_states)
+        return select(terminal, torch.full_like(ongoing, self.goal_reward), ongoing), terminal
+
+    def reward(self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
+        """R(s, a, s'): ``[B, 2], [B], [B, 2] -> [B]``."""
+        return self.reward_and_terminal(states, actions, next_states)[0]
 
     def heuristic_value(self, states: torch.Tensor) -> torch.Tensor:
         """An optimistic value of a known state, walls ignored: ``[B, 2] -> [B]``.

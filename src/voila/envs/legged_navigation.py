@@ -539,8 +539,11 @@ class LeggedNavigationTask(Task):
         check_states(next_states, STATE_DIM, "next_states")
         return goal_states(next_states)
 
-    def reward(self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
-        """R(s, a, s'): ``[B, 10], [B], [B, 10] -> [B]``."""
+    def reward_and_terminal(
+        self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """R(s, a, s') and :meth:`is_terminal` of s', the collision test run once for both:
+        ``[B, 10], [B], [B, 10] -> [B], [B] bool``."""
         check_states(states, STATE_DIM)
         check_actions(actions, NUM_ACTIONS, states.shape[0])
         check_states(next_states, STATE_DIM, "next_states")
@@ -548,7 +551,11 @@ class LeggedNavigationTask(Task):
         goal = in_goal(next_states[:, 0], next_states[:, 1])
         reward = torch.full_like(next_states[:, 0], self.step_reward)
         reward = select(goal, torch.full_like(reward, self.goal_reward), reward)
-        return select(collided, torch.full_like(reward, self.collision_reward), reward)
+        return select(collided, torch.full_like(reward, self.collision_reward), reward), collided | goal
+
+    def reward(self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
+        """R(s, a, s'): ``[B, 10], [B], [B, 10] -> [B]``."""
+        return self.reward_and_terminal(states, actions, next_states)[0]
 
     def heuristic_value(self, states: torch.Tensor) -> torch.Tensor:
         """An optimistic value along the shortest route through the walls' gaps: ``[B, 10] -> [B]``;

@@ -383,15 +383,22 @@ class TargetFindingTask(Task):
         """Reached the asset: ``[B, S] -> [B]`` bool."""
         return self.outcome(next_states)[0]
 
-    def reward(self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
-        """R(s, a, s') = +100 on reaching the asset, -500 on a collision, else -1: ``[B, S], [B], [B, S] -> [B]``."""
+    def reward_and_terminal(
+        self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """R(s, a, s') and :meth:`is_terminal` of s' from one :meth:`outcome`: ``[B, S], [B], [B, S]
+        -> [B], [B] bool``."""
         _check_task_states(states, "states")
         check_actions(actions, NUM_ACTIONS, states.shape[0])
         reached, collided = self.outcome(next_states)
         ongoing = torch.full_like(next_states[:, 0], self.step_reward)
         goal, collision = torch.full_like(ongoing, self.goal_reward), torch.full_like(ongoing, self.collision_reward)
-        ended = select(reached, goal, collision)
-        return select(reached | collided, ended, ongoing)
+        ended = reached | collided
+        return select(ended, select(reached, goal, collision), ongoing), ended
+
+    def reward(self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
+        """R(s, a, s') = +100 on reaching the asset, -500 on a collision, else -1: ``[B, S], [B], [B, S] -> [B]``."""
+        return self.reward_and_terminal(states, actions, next_states)[0]
 
     def heuristic_value(self, states: torch.Tensor) -> torch.Tensor:
         """An optimistic value of a known state, obstacles and turns ignored: ``[B, S] -> [B]``.

@@ -73,8 +73,7 @@ def _floor_tables(task: FloorPositioningTask, anchors: torch.Tensor, floor_y: fl
     states = torch.stack([x, y], dim=2).repeat_interleave(NUM_ACTIONS, dim=1).reshape(-1, 2)
     actions = torch.arange(NUM_ACTIONS).repeat(m * n)
     successors = next_states_of(states, actions)
-    reward = task.reward(states, actions, successors).view(m, n, NUM_ACTIONS)
-    terminal = task.is_terminal(successors).view(m, n, NUM_ACTIONS)
+    reward, terminal = (x.view(m, n, NUM_ACTIONS) for x in task.reward_and_terminal(states, actions, successors))
     offsets = (successors - torch.cat([anchors[:, :1], anchors[:, 1:] + floor_y], 1).repeat_interleave(n * NUM_ACTIONS, 0))
     index_i = torch.round(offsets[:, 0] / STEP).long().clamp(-RX, RX) + RX
     index_j = torch.round(offsets[:, 1] / STEP).long().clamp(-RY, RY) + RY

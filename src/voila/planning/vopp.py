@@ -490,8 +490,8 @@ class VOPP(Planner):
             logits.masked_fill_(tree["action_rank"].index_select(0, nodes) >= opened.to(torch.int16)[:, None], -torch.inf)
         actions = self._sample_actions(logits)
         next_states = wm.sample_next_states(states, actions, generator=generator)
-        rewards = task.reward(states, actions, next_states)
-        going_on = active & ~task.is_terminal(next_states)
+        rewards, terminal = task.reward_and_terminal(states, actions, next_states)
+        going_on = active & ~terminal
 
         # Group by action node u * A + a, the simulations that go on first within each group (the
         # sort keys in int32 while they fit: sorting them is twice as fast as int64 on CPU).

@@ -544,11 +544,11 @@ def test_the_batch_follows_the_time_left_and_the_models_cost():
     # after the target iterations, the next one is sized for the whole time left
     assert targeted._batch(time.perf_counter() + 0.1, 10, 0) == 2048
     # the defaults, 1 s left, 8 iterations of depth 15: 1 us a simulation and level affords 8,333
-    # (capped at 4096), 5 us 1,666 (1024), 100 us 83 (raised to 512)
+    # (8192, the cap), 5 us 1,666 (1024), 100 us 83 (raised to 512)
     cheap, middling, costly = (voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig()) for _ in range(3))
     for planner, per_sim in ((cheap, 1e-6), (middling, 5e-6), (costly, 1e-4)):
         planner._level_cost.first_guess(1, per_sim)
-    assert cheap._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.max_parallel_sims == 4096
+    assert cheap._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.max_parallel_sims == 8192
     assert middling._batch(time.perf_counter() + 1.0, 0, 0) == 1024
     assert costly._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.min_parallel_sims == 512
     fixed = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, simulations=4096))
@@ -584,12 +584,12 @@ def test_the_level_cost_sizes_batches_at_the_largest_recent_batch():
 def test_small_batches_at_the_end_of_a_plan_do_not_shrink_the_next():
     """A model whose levels cost mostly a fixed 2 ms (small operations) and 0.3 us a simulation,
     timed at 4096 and then at the small batches that end a plan (64 and 512): the next batch is
-    max_parallel_sims again (1 s, 8 iterations of depth 15 afford 8.3 ms a level), where a cost
+    8192 (1 s, 8 iterations of depth 15 afford 8.3 ms a level, 4096 took 3.2 ms), where a cost
     per simulation averaged over those levels would have shrunk it."""
     planner = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig())
     for size in (4096,) * 14 + (512, 64, 64):
         planner._level_cost.observe(size, 2e-3 + size * 0.3e-6)
-    assert planner._batch(time.perf_counter() + 1.0, 0, 0) == 4096
+    assert planner._batch(time.perf_counter() + 1.0, 0, 0) == 8192
     only_small = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig())
     # a fresh planner's first level, 2.15 ms for 512: it grows (1024 would take 4.3 ms proportionally)
     only_small._level_cost.observe(512, 2e-3 + 512 * 0.3e-6)
@@ -609,7 +609,7 @@ def test_an_option_of_the_wrong_kind_is_refused_by_name():
 
 def test_a_batch_floor_above_its_ceiling_is_refused():
     with pytest.raises(ValueError, match="min_parallel_sims <= max_parallel_sims"):
-        voila.VOPPConfig(min_parallel_sims=8192)
+        voila.VOPPConfig(min_parallel_sims=2 * voila.VOPPConfig().max_parallel_sims)
     with pytest.raises(ValueError, match="1 <= min_parallel_sims"):
         voila.VOPPConfig(min_parallel_sims=0)
 

@@ -128,11 +128,12 @@ class VOPPConfig:
 
     What the defaults favour: many iterations a plan (every backup sharpens the PORPP policy
     softmax(eta Psi) that guides the next descent): batches sized so that 8 iterations fit, grown up
-    to 4,096 where the model is cheap (FloorPositioning's true model: more simulations a second, no
-    worse plans; larger batches were faster still but planned slightly worse) and shrunk down to 512
-    where it is costly (a learned model; at the same number of simulations, 4 iterations of 512
-    planned better than one of 2,048 with FloorPositioning's true model, and under a time budget the
-    learned model planned no worse in 512s: README, "Planner throughput"); the full depth from the
+    to 8,192 where the model is cheap (FloorPositioning's true model: more simulations a second, no
+    worse plans than a cap of 4,096; batches of 16,384 for 4 iterations were faster still but
+    planned slightly worse) and shrunk down to 512 where it is costly (a learned model; at the same
+    number of simulations, 4 iterations of 512 planned better than one of 2,048 with
+    FloorPositioning's true model, and under a time budget the learned model planned no worse in
+    512s: README, "Planner throughput"); the full depth from the
     first iteration (the leaf heuristic values the frontier, so deep paths are informative early);
     few observation branches per action node (k_o N^0.25), so that belief nodes keep enough
     simulations to hold a mixture of hypotheses a few levels deep; action widening and the minimum
@@ -144,7 +145,7 @@ class VOPPConfig:
     gamma: float | None = None  # discount; None takes the task's
     num_parallel_sims: int = 2048  # simulations descended together in an iteration: a fixed budget's batch, and a time budget's with target_iterations=None
     min_parallel_sims: int = 512  # time budget: the least a batch shrinks to where target_iterations iterations do not fit (a costly model), unless the deadline cuts it
-    max_parallel_sims: int = 4096  # time budget: the most a batch grows to while target_iterations iterations still fit
+    max_parallel_sims: int = 8192  # time budget: the most a batch grows to while target_iterations iterations still fit
     target_iterations: int | None = 8  # time budget: batches sized from the time left and the measured cost so that about this many iterations fit, between min_ and max_parallel_sims (None: always num_parallel_sims)
     max_depth: int = 15  # deepest level an iteration may reach
     depth_beta: float = 15.0  # depth schedule: depth_t = min(int(beta * t^alpha + 1), max_depth)

@@ -6,6 +6,11 @@ episode ends on entering it) and pairs within ``r`` of a short wall's band edge 
 right reading jumps by up to 0.8 m a few millimetres away) are counted apart; what is left is the
 evidence the filter meets in the open.
 
+``terms`` splits the one-observation ratio (one fresh simulator observation per pair) into l's two
+terms (``LikelihoodModel.terms``: the MLP and the Student-t residual term around mu(s', a)), and
+gives mu's mismatch between the pair, |mu(s') - mu(twin)| / sigma_r per reading (median), split
+into the observation-mean regressor's part and f_Z(s', a, 0)'s.
+
 Usage: python benchmarks/twin_breakdown.py MODEL_DIR [--data DIR] [--json PATH]
 """
 
@@ -32,6 +37,28 @@ def summary(expected: torch.Tensor, one: torch.Tensor) -> dict:
     return {"pairs": int(expected.numel()), "mean": round(float(expected.mean()), 3), "sd": round(float(expected.std()), 3),
             "abs_median": round(float(size.median()), 3), "abs_p90": round(float(size.quantile(0.9)), 3),
             "abs_max": round(float(size.max()), 2), "one_observation_sd": round(float(one.std()), 3)}
+
+
+@torch.no_grad()
+def terms(model, problem, states: torch.Tensor, twins: torch.Tensor, actions: torch.Tensor) -> dict:
+    """The sd over pairs of each term of l(s') - l(twin) on one fresh observation of s', and mu's
+    twin mismatch per reading in units of sigma_r (median), by part."""
+    lik = model.l
+    o = problem.simulator.sample_observations(states, actions, generator=torch.Generator().manual_seed(29))
+    x = o.reshape(o.shape[0], -1).float()
+    (mlp, student_t), (mlp_twin, student_t_twin) = lik.terms(states, actions, x), lik.terms(twins, actions, x)
+    out = {"one_observation_sd": round(float((mlp + student_t - mlp_twin - student_t_twin).std()), 3),
+           "mlp_sd": round(float((mlp - mlp_twin).std()), 3),
+           "student_t_sd": round(float((student_t - student_t_twin).std()), 3)}
+    mu, mu_twin = lik.mu(states, actions), lik.mu(twins, actions)
+    scale = lik.resid_std
+    out["mu_mismatch_over_sigma_r_median"] = [round(v, 3) for v in ((mu - mu_twin).abs() / scale).median(0).values.tolist()]
+    mean = lik.mean[0]
+    if mean is not None:
+        m, m_twin = mean(states, actions), mean(twins, actions)
+        out["mean_regressor_part"] = [round(v, 3) for v in ((m - m_twin).abs() / scale).median(0).values.tolist()]
+        out["f_Z_part"] = [round(v, 3) for v in (((mu - m) - (mu_twin - m_twin)).abs() / scale).median(0).values.tolist()]
+    return out
 
 
 def main() -> None:
@@ -68,6 +95,7 @@ def main() -> None:
         near = edge_distance <= radius
         report[f"not terminal, within {radius} m of a band edge"] = summary(expected[~terminal & near], one[~terminal & near])
         report[f"not terminal, farther than {radius} m from a band edge"] = summary(expected[~terminal & ~near], one[~terminal & ~near])
+    report["terms"] = terms(model, problem, states.float(), twins.float(), r["actions"])
     print(json.dumps(report, indent=2))
     if args.json:
         with open(args.json, "w") as f:

@@ -41,6 +41,30 @@ def test_pair_logits_equal_rowwise_scores():
     assert torch.allclose(L, rows, atol=1e-5)
 
 
+def test_the_two_terms_sum_to_l_and_the_residual_term_is_a_student_t():
+    """``terms``: the MLP's output and sum_k q_k * -(nu + 1) / 2 * log(1 + r_k^2 / nu), r = (x - mu) / sigma_r."""
+    from voila.learning.distill import DistilledSampler
+
+    torch.manual_seed(0)
+    f_z = DistilledSampler(2, 3, 4, width=16, num_layers=2)
+    m = LikelihoodModel(2, 3, 4, width=32, num_layers=3, residual=True)
+    m.set_observation_sampler(f_z.requires_grad_(False))
+    m.resid_std.copy_(torch.tensor([0.5, 1.0, 2.0]))
+    with torch.no_grad():
+        m.quad.copy_(torch.tensor([0.1, 1.0, 3.0]))
+    s, a, o = torch.randn(9, 2), torch.randint(4, (9,)), torch.randn(9, 3)
+    with torch.no_grad():
+        mlp, student_t = m.terms(s, a, o)
+        r = (o - m.mu(s, a)) / m.resid_std
+        q = torch.nn.functional.softplus(m.quad)
+        expected = (-(m.nu + 1) / 2 * torch.log1p(r**2 / m.nu) * q).sum(1)
+        assert torch.allclose(student_t, expected, atol=1e-5)
+        assert torch.allclose(mlp + student_t, m(s, a, o), atol=1e-6)
+        plain = LikelihoodModel(2, 3, 4, width=32, num_layers=3, residual=False)
+        mlp_only, none = plain.terms(s, a, o)
+        assert none is None and torch.allclose(mlp_only, plain(s, a, o))
+
+
 def test_info_nce_directions():
     strong = torch.eye(6) * 50
     for d in ("observations", "states", "both"):

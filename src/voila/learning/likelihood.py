@@ -120,25 +120,36 @@ class LikelihoodModel(nn.Module):
         return x_n.to(w_o.dtype) @ w_o.T
 
     def _head(self, h: torch.Tensor, r: torch.Tensor | None) -> torch.Tensor:
-        """MLP after the first pre-activation, plus the quadratic residual term: ``[..., H] -> [...]``."""
+        """MLP after the first pre-activation, plus the Student-t residual term: ``[..., H] -> [...]``."""
+        mlp, student_t = self._terms(h, r)
+        return mlp if student_t is None else mlp + student_t
+
+    def _terms(self, h: torch.Tensor, r: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """l's two terms: the MLP's output and the Student-t residual term (None without a residual)."""
         if r is None:
-            return self.net.rest(h)[..., 0].to(torch.float32)
+            return self.net.rest(h)[..., 0].to(torch.float32), None
         _, _, w_r = self._weights()
         h = h + r.to(w_r.dtype) @ w_r.T
         t = torch.log1p(r.to(torch.float32) ** 2 / self.nu) * (-(self.nu + 1) / 2)  # log Student-t, per dimension
-        return self.net.rest(h)[..., 0].to(torch.float32) + t @ F.softplus(self.quad.to(torch.float32))
+        return self.net.rest(h)[..., 0].to(torch.float32), t @ F.softplus(self.quad.to(torch.float32))
 
     def forward(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor, mu: torch.Tensor | None = None) -> torch.Tensor:
         """l(s'_i, a_i, x_i) for each row: ``-> [B]`` float32. ``mu [B, X]``: :meth:`mu` of the
         rows where the caller has it already (one state scored against several observations);
         computed here when None."""
+        mlp, student_t = self.terms(s, a, x, mu)
+        return mlp if student_t is None else mlp + student_t
+
+    def terms(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor,
+              mu: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """:meth:`forward`'s two terms, which sum to l: the MLP's ``[B]`` and the Student-t residual
+        term's ``[B]`` (None without a residual)."""
         s_n = self.state_norm(s.to(torch.float32))
         x = x.to(torch.float32)
         h = self._state_part(s_n, a) + self._obs_part(self.obs_norm(x))
         if self.residual and mu is None:
             mu = self.mu(s, a)
-        r = self._residual(x - mu) if self.residual else None
-        return self._head(h, r)
+        return self._terms(h, self._residual(x - mu) if self.residual else None)
 
     def pair_logits(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """``L[i, j] = l(s'_i, a_i, x_j)`` for all pairs: ``-> [B, B]`` float32."""

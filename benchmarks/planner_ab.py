@@ -16,6 +16,7 @@ Needs the benchmark extra (``make bench-setup``).
 import argparse
 import json
 import statistics
+from pathlib import Path
 
 import torch
 
@@ -72,11 +73,9 @@ def main() -> None:
         "configurations": {name: {"median_ratio": statistics.median(x["ratio"] for x in rows), "rounds": rows}
                            for name, rows in rounds.items()},
     }
-    text = json.dumps(report, indent=1)
-    print(text)
+    print(json.dumps(report, indent=1))
     if args.json:
-        with open(args.json, "w") as f:
-            f.write(text + "\n")
+        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
 
 
 if __name__ == "__main__":

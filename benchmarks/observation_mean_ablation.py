@@ -17,7 +17,7 @@ the median of |mu(s') - mu(twin)| per reading, in observation units.
 import argparse
 import json
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import torch
@@ -52,12 +52,19 @@ def main() -> None:
     meta = read_model_meta(args.model)
     if not (args.data or meta.get("dataset_dir")):
         raise SystemExit(f"{args.model} names no dataset; pass --data DIR (the data it was trained on)")
-    over = json.loads(args.override)
+    try:
+        over = json.loads(args.override)
+    except json.JSONDecodeError as error:
+        raise SystemExit(f"--override is not JSON ({error})") from error
     cfg = TrainConfig.from_dict(meta["train_config"])
     if cfg.observation_mean is None:
         raise SystemExit(f"{args.model}'s config has no observation-mean regressor")
     split_seed = cfg.seed
     top = {k: over.pop(k) for k in list(over) if k in TOP_LEVEL}
+    unknown = sorted(set(over) - {f.name for f in fields(cfg.observation_mean)})
+    if unknown:
+        raise SystemExit(f"--override: unknown observation_mean fields {unknown}; known: "
+                         f"{', '.join(f.name for f in fields(cfg.observation_mean))}, and {', '.join(TOP_LEVEL)}")
     cfg = replace(cfg, observation_mean=replace(cfg.observation_mean, **over), **top)
     problem = voila.make(meta["problem"])
     train, held = load_dataset(args.data or meta["dataset_dir"]).split(cfg.holdout_fraction, split_seed)

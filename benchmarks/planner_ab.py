@@ -55,6 +55,8 @@ def main() -> None:
     configs = {"default": evaluated_config(problem, "true")}
     for text in args.config:
         name, fields = parse_config(text)
+        if name in configs:
+            raise SystemExit(f"--config {name}: that name is taken (the default is always measured, as 'default')")
         configs[name] = evaluated_config(problem, "true", **fields)
     rounds = {name: [] for name in configs}
     for r in range(args.rounds):

@@ -39,7 +39,11 @@ def main() -> None:
     source, out = Path(args.model), Path(args.out)
     if out.exists():
         raise SystemExit(f"{out} exists; name a new directory")
-    cfg = TrainConfig.from_dict(read_json(source / "model.json")["train_config"]).override(json.loads(args.override))
+    try:
+        override = json.loads(args.override)
+    except json.JSONDecodeError as error:
+        raise SystemExit(f"--override is not JSON ({error})") from error
+    cfg = TrainConfig.from_dict(read_json(source / "model.json")["train_config"]).override(override)
     data = load_dataset(args.data)
     meta = model_meta(data, cfg, args.data)
     out.mkdir(parents=True)

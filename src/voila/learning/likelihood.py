@@ -137,19 +137,23 @@ class LikelihoodModel(nn.Module):
         """l(s'_i, a_i, x_i) for each row: ``-> [B]`` float32. ``mu [B, X]``: :meth:`mu` of the
         rows where the caller has it already (one state scored against several observations);
         computed here when None."""
-        mlp, student_t = self.terms(s, a, x, mu)
-        return mlp if student_t is None else mlp + student_t
+        return self._head(*self._inputs(s, a, x, mu))
 
     def terms(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor,
               mu: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """:meth:`forward`'s two terms, which sum to l: the MLP's ``[B]`` and the Student-t residual
         term's ``[B]`` (None without a residual)."""
+        return self._terms(*self._inputs(s, a, x, mu))
+
+    def _inputs(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor,
+                mu: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The first layer's pre-activation ``[B, H]`` and the residual r ``[B, X]`` (None without one)."""
         s_n = self.state_norm(s.to(torch.float32))
         x = x.to(torch.float32)
         h = self._state_part(s_n, a) + self._obs_part(self.obs_norm(x))
         if self.residual and mu is None:
             mu = self.mu(s, a)
-        return self._terms(h, self._residual(x - mu) if self.residual else None)
+        return h, self._residual(x - mu) if self.residual else None
 
     def pair_logits(self, s: torch.Tensor, a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """``L[i, j] = l(s'_i, a_i, x_j)`` for all pairs: ``-> [B, B]`` float32."""

@@ -83,7 +83,10 @@ def in_goal(
 
 
 def _walls_by_x() -> tuple[tuple[float, tuple[tuple[float, float], ...]], ...]:
-    """SHORT_WALLS grouped by their x: ((x, ((y_lo, y_hi), ...)), ...)."""
+    """SHORT_WALLS grouped by their x: ((x, ((y_lo, y_hi), ...)), ...), checked to be taller than
+    a move's vertical step (:func:`next_states_of` relies on it)."""
+    if any(hi - lo <= STEP for _, lo, hi in SHORT_WALLS):
+        raise ValueError("next_states_of assumes short walls taller than a move's vertical step")
     xs = sorted({wx for wx, _, _ in SHORT_WALLS})
     return tuple((wx, tuple((lo, hi) for x, lo, hi in SHORT_WALLS if x == wx)) for wx in xs)
 
@@ -98,18 +101,22 @@ def next_states_of(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     wall, or crosses a short wall's x while the start or end y lies strictly inside that wall's
     band; a move whose end point is in the true goal of the robot's floor is never blocked.
     (The tests run on [B] columns against Python constants, a loop over the walls' x positions:
-    broadcasting [B, 4] comparisons is several times slower on CPU.)
+    broadcasting [B, 4] comparisons is several times slower on CPU. "The start or end y strictly
+    inside (lo, hi)" is tested as max(y, y') > lo and min(y, y') < hi, the same for bands taller
+    than a move's vertical step, which ``_walls_by_x`` checks.)
     """
     cx, cy = columns(states)
     nx, ny = attempted_moves(cx, cy, actions)
     lower = cy <= MIDDLE_WALL_Y
     blocked = (nx < 0) | (nx > ARENA_WIDTH) | (ny < 0) | (ny > ARENA_HEIGHT)
     blocked |= (lower & (ny > MIDDLE_WALL_Y)) | ((cy >= MIDDLE_WALL_Y) & (ny < MIDDLE_WALL_Y))
+    y_low, y_high = torch.minimum(cy, ny), torch.maximum(cy, ny)
     for wx, bands in WALLS_BY_X:
         crosses_x = ((cx <= wx) & (nx > wx)) | ((cx >= wx) & (nx < wx))
-        in_band = torch.zeros_like(blocked)
-        for lo, hi in bands:
-            in_band |= ((cy > lo) & (cy < hi)) | ((ny > lo) & (ny < hi))
+        (lo, hi), *others = bands
+        in_band = (y_high > lo) & (y_low < hi)
+        for lo, hi in others:
+            in_band |= (y_high > lo) & (y_low < hi)
         blocked |= crosses_x & in_band
     passes = ~blocked | in_goal(nx, ny, lower, TRUE_GOALS)
     return torch.stack([select(passes, nx, cx), select(passes, ny, cy)], dim=1)

@@ -519,8 +519,7 @@ def test_cli_planner_options_reach_the_planner_and_its_log(tmp_path, capsys):
 
 def test_the_batch_follows_the_time_left_and_the_models_cost():
     """At a measured cost per simulation and level, a batch is num_parallel_sims, or with
-    target_iterations the largest batch on a grid of quarter steps between powers of two (4096,
-    5120, 6144, 7168, 8192, ...) that lets the remaining iterations fit, between
+    target_iterations the largest power of two that lets the remaining iterations fit, between
     min_parallel_sims and max_parallel_sims; either way no larger than lets MIN_LEVELS levels
     fit in the time left (at least 64); a fixed simulation budget never adapts (its plans depend
     on the seed alone)."""
@@ -530,27 +529,27 @@ def test_the_batch_follows_the_time_left_and_the_models_cost():
     planner._level_cost.first_guess(1, 1e-5)  # 10 us per simulation and level
     far = time.perf_counter() + 1000.0
     assert planner._batch(far, 0, 0) == 2048
-    near = time.perf_counter() + 0.02  # 20 ms: 3 levels of 640 (19.2 ms) fit, of 768 (23 ms) not
-    assert planner._batch(near, 3, 0) == 640 and MIN_LEVELS == 3
+    near = time.perf_counter() + 0.02  # 20 ms: 3 levels of 512 (15 ms) fit, of 1024 (31 ms) not
+    assert planner._batch(near, 3, 0) == 512 and MIN_LEVELS == 3
     assert planner._batch(time.perf_counter() - 1.0, 3, 0) == 64  # past the deadline: the smallest batch
     targeted = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(
         min_parallel_sims=256, max_parallel_sims=4096, target_iterations=10, max_depth=4, depth_beta=4.0))
     targeted._level_cost.first_guess(1, 1e-5)
     # 10 iterations of depth 4 at 10 us: 1 s left affords 2,500 -> 2048; 10 s 25,000 -> capped at 4096;
-    # 0.1 s 250 -> raised to min_parallel_sims; 5 ms: 3 levels of 256 (7.7 ms) do not fit, of 166 do -> 160
+    # 0.1 s 250 -> raised to min_parallel_sims; 5 ms: 3 levels of 256 (7.7 ms) do not fit -> 128
     assert targeted._batch(time.perf_counter() + 1.0, 0, 0) == 2048
     assert targeted._batch(time.perf_counter() + 10.0, 0, 0) == 4096
     assert targeted._batch(time.perf_counter() + 0.1, 0, 0) == 256
-    assert targeted._batch(time.perf_counter() + 0.005, 0, 0) == 160
+    assert targeted._batch(time.perf_counter() + 0.005, 0, 0) == 128
     # after the target iterations, the next one is sized for the whole time left
     assert targeted._batch(time.perf_counter() + 0.1, 10, 0) == 2048
     # the defaults, 1 s left, 8 iterations of depth 15: 1 us a simulation and level affords 8,333
-    # (8192, the cap), 5 us 1,666 (1536: not halved to a power of two), 100 us 83 (raised to 512)
+    # (8192, the cap), 5 us 1,666 (1024), 100 us 83 (raised to 512)
     cheap, middling, costly = (voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig()) for _ in range(3))
     for planner, per_sim in ((cheap, 1e-6), (middling, 5e-6), (costly, 1e-4)):
         planner._level_cost.first_guess(1, per_sim)
     assert cheap._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.max_parallel_sims == 8192
-    assert middling._batch(time.perf_counter() + 1.0, 0, 0) == 1536
+    assert middling._batch(time.perf_counter() + 1.0, 0, 0) == 1024
     assert costly._batch(time.perf_counter() + 1.0, 0, 0) == voila.VOPPConfig.min_parallel_sims == 512
     fixed = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig(num_parallel_sims=2048, simulations=4096))
     fixed._level_cost.first_guess(1, 1e-5)
@@ -592,9 +591,9 @@ def test_small_batches_at_the_end_of_a_plan_do_not_shrink_the_next():
         planner._level_cost.observe(size, 2e-3 + size * 0.3e-6)
     assert planner._batch(time.perf_counter() + 1.0, 0, 0) == 8192
     only_small = voila.VOPP(TigerTask(), TigerWorld(), voila.VOPPConfig())
-    # a fresh planner's first level, 2.15 ms for 512: it grows to 1792 (proportionally 8.3 ms afford 1,984)
+    # a fresh planner's first level, 2.15 ms for 512: it grows (1024 would take 4.3 ms proportionally)
     only_small._level_cost.observe(512, 2e-3 + 512 * 0.3e-6)
-    assert only_small._batch(time.perf_counter() + 1.0, 0, 0) == 1792
+    assert only_small._batch(time.perf_counter() + 1.0, 0, 0) == 1024
 
 
 def test_an_option_of_the_wrong_kind_is_refused_by_name():

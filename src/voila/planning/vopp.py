@@ -55,8 +55,8 @@ Only visited nodes are backed up (their Q can have changed); a node off this ite
 keeps its preferences until a simulation passes it again.
 
 Batch sizes: under a time budget each batch is sized from the time left and the measured cost of a
-level (``target_iterations``): the largest batch in quarter steps between powers of two (..., 4096,
-5120, 6144, 7168, 8192) that lets the remaining target iterations fit, at least ``min_parallel_sims`` and at most ``max_parallel_sims``. On the CPU a level's
+level (``target_iterations``): the largest power of two that lets the remaining target iterations
+fit, at least ``min_parallel_sims`` and at most ``max_parallel_sims``. On the CPU a level's
 operations have a fixed cost of a few microseconds each whatever their size (batches are sized at
 the cost per simulation of the largest recent one: :class:`LevelCost`), so a cheap model (a
 simulator's true model) plans more simulations a second in larger batches (on FloorPositioning 1.4x
@@ -342,8 +342,7 @@ class VOPP(Planner):
     def _batch(self, deadline: float, iterations: int, done: int) -> int:
         """Simulations of the next iteration (``done`` so far). With a fixed ``simulations``:
         ``num_parallel_sims``, or the rest of the budget if smaller, so that a plan runs exactly
-        that many and depends on the seed alone. Otherwise a batch in quarter steps between powers
-        of two (:func:`_batch_grid_at_most`), at the measured cost
+        that many and depends on the seed alone. Otherwise a power of two, at the measured cost
         of a level (:class:`LevelCost`): with ``target_iterations``, the largest batch that lets the
         remaining target iterations fit at the next iteration's depth, between
         ``min_parallel_sims`` and ``max_parallel_sims`` (a cheap model gets larger batches, whose
@@ -776,21 +775,16 @@ class LevelCost:
         return self._median.get(n, (self._per_sim or 0.0) * n)
 
     def largest_batch(self, budget_s: float) -> int:
-        """The largest batch on the grid of :func:`_batch_grid_at_most` whose level fits in
-        ``budget_s`` (1 where none does)."""
-        return _batch_grid_at_most(budget_s / (self._per_sim or 1e-12))
+        """The largest power of two n whose level fits in ``budget_s`` (1 where none does)."""
+        return _power_of_two_at_most(budget_s / (self._per_sim or 1e-12))
 
 
 _UNTRIED_LOGIT = 1e4  # eta Psi of an opened action not yet tried at a node: far above any preference
 
 
-def _batch_grid_at_most(x: float) -> int:
-    """The largest batch <= x of the form m 2^k with m in {4, 5, 6, 7} (quarter steps between
-    powers of two: 4096, 5120, 6144, 7168, 8192, ...; x itself below 4, at least 1). Rounding down
-    to a power of two would halve a batch that misses the next one by a little."""
-    n = max(int(x), 1)
-    step = max((1 << (n.bit_length() - 1)) >> 2, 1)
-    return n // step * step
+def _power_of_two_at_most(x: float) -> int:
+    """The largest power of two <= x (1 for x < 2)."""
+    return 1 << (max(int(x), 1).bit_length() - 1)
 
 
 def _exp_shifted(x: torch.Tensor, top: torch.Tensor) -> torch.Tensor:

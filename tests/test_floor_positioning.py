@@ -65,6 +65,20 @@ def test_batched_step_equals_scalar_reference(problem):
     assert (rewards == -101).sum() > 5
 
 
+def test_the_wall_tables_refuse_walls_their_fast_tests_do_not_cover(monkeypatch):
+    """next_states_of tests a band as max(y, y') > lo and min(y, y') < hi, which equals "y or y'
+    strictly inside" only for bands taller than a move's step; observation_means needs disjoint
+    bands. Walls that break either are refused by name, not simulated wrongly."""
+    import voila.envs.floor_positioning as fp
+
+    monkeypatch.setattr(fp, "SHORT_WALLS", ((0.4, 0.0, 0.05), (1.2, 0.5, 0.6)))
+    with pytest.raises(ValueError, match="taller than a move's vertical step"):
+        fp._walls_by_x()
+    monkeypatch.setattr(fp, "SHORT_WALLS", ((0.4, 0.0, 0.2), (1.2, 0.1, 0.3)))
+    with pytest.raises(ValueError, match="disjoint y bands"):
+        fp._disjoint_bands()
+
+
 def test_observation_means_equal_scalar_reference(problem):
     from voila.envs.floor_positioning import observation_means
 

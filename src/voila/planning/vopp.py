@@ -119,7 +119,7 @@ from voila.pomdp import Task, WorldModel, unchecked
 
 MIN_LEVELS = 3  # a batch is cut to what lets this many descent levels fit in the time left
 LEVEL_MARGIN = 1.5  # a level is started only if 1.5x its estimated cost fits before the deadline
-INITIAL_TREE_ROWS = 1 << 20  # belief nodes the tree is first allocated for (rows are cleared, and so touched, only as they are used): a second's plan on a cheap model fits without growing in its descent
+INITIAL_TREE_ROWS = 1 << 21  # belief nodes the tree is first allocated for (rows are cleared, and so touched, only as they are used): a second's plan on a cheap model (600K-900K nodes) fits without growing, so the tables are not doubled at the next plan's reset, whose fresh pages would cost that plan ~0.2 s of page faults
 
 
 @dataclass(frozen=True)

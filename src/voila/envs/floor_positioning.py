@@ -85,7 +85,7 @@ def in_goal(
 def _walls_by_x() -> tuple[tuple[float, tuple[tuple[float, float], ...]], ...]:
     """SHORT_WALLS grouped by their x: ((x, ((y_lo, y_hi), ...)), ...), checked to be taller than
     a move's vertical step (:func:`next_states_of` relies on it)."""
-    if any(hi - lo <= STEP for _, lo, hi in SHORT_WALLS):
+    if any(hi - lo <= STEP + 1e-6 for _, lo, hi in SHORT_WALLS):  # (1e-6: y + STEP's rounding in float32)
         raise ValueError("next_states_of assumes short walls taller than a move's vertical step")
     xs = sorted({wx for wx, _, _ in SHORT_WALLS})
     return tuple((wx, tuple((lo, hi) for x, lo, hi in SHORT_WALLS if x == wx)) for wx in xs)

@@ -299,23 +299,44 @@ def test_the_training_data_crosses_both_walls_and_reaches_the_goal():
     assert walls == {(-2.0, 6.0, 3.0, -6.0), (-2.0, -6.0, 3.0, 6.0)}
 
 
-def test_the_heuristic_is_the_discounted_route_bound(problem):
-    # past both walls the route is straight: the goal disc's top edge is at y = -5.5; 2.5 m per action at most
-    s = states(state(7.5, -3.0), state(7.5, -2.9), state(7.5, -7.5), state(9.7, 0.0))
+def test_the_heuristic_is_the_discounted_route_bound_with_the_turn_to_it(problem):
+    # past both walls the route is straight down to the goal disc's top edge (y = -5.5): at 1.25 m/s
+    # and 1 rad/s, 2.45 m facing it is 1.96 s (1 action), facing +x 1.96 s + pi/2 s (2 actions), 2.6 m 2 actions
+    down = -math.pi / 2
+    s = states(state(7.5, -3.05, down), state(7.5, -3.05), state(7.5, -2.9, down), state(7.5, -7.5), state(9.7, 0.0))
     h = problem.task.heuristic_value(s)
-    assert h.tolist() == pytest.approx([500.0, -1 + 0.99 * 500, 0.0, 0.0])  # 1 action, 2 actions, terminal twice
+    assert h.tolist() == pytest.approx([500.0, -1 + 0.99 * 500, -1 + 0.99 * 500, 0.0, 0.0], abs=1e-9)
+    # the heading ignored, and the route counted in fractional actions
+    turnless = dataclasses.replace(problem.task, heuristic_turn_rate=math.inf, heuristic_whole_actions=False)
+    fractional = -(1 - 0.99**0.04) / 0.01 + 0.99**0.04 * 500  # 2.08 s: 1.04 actions
+    assert turnless.heuristic_value(s[:3]).tolist() == pytest.approx([500.0, 500.0, fractional], rel=1e-6)
 
 
-def test_the_route_crosses_each_wall_ahead_inside_its_gap():
-    # configuration 3 (gaps centred at y = 0), from (-8, 0): straight to B's gap, its lower edge
-    # less the robot's radius (3, -1.1) (the line meets A's plane at y = -0.6, inside A's gap), then to the goal
-    s = states(state(-8.0, 0.0, config=3), state(-8.0, 0.0, config=1), state(5.0, 0.0, config=1))
-    expected = math.hypot(11.0, 1.1) + math.hypot(4.5, 6.4) - 2.0
-    length = ln.route_length(s)
-    assert float(length[0]) == pytest.approx(expected, abs=1e-4)
-    # configuration 1 sends the route over the top of A and under B: longer than the straight line
-    assert float(length[1]) > math.hypot(15.5, 7.5) - 2.0 + 5.0
-    assert float(length[2]) == pytest.approx(math.hypot(2.5, 7.5) - 2.0, abs=1e-4)  # no wall ahead
+def test_the_route_is_the_shortest_path_the_robot_fits_along_with_a_margin():
+    margin = ln.ROBOT_RADIUS + ln.ROUTE_CLEARANCE
+    straight = math.hypot(1.5, 7.5) - 2.0  # (9, 0), past both walls, in sight of the goal disc
+    # configuration 3 (gaps centred at y = 0), from (-8, 0): through A's gap, then round the lower
+    # corner of B's gap at the margin (a polyline through the corner's points at 0 and 45 degrees)
+    corner = (3.15 + margin * math.sqrt(0.5), -1.5 + margin * math.sqrt(0.5))
+    through_gaps = (math.hypot(10.85, 1.5 - margin) + 0.3 + math.hypot(corner[0] - 3.15, corner[1] + 1.5 - margin)
+                    + math.hypot(7.5 - corner[0], -7.5 - corner[1]) - 2.0)
+    # configuration 1, from (5.5, 4.0) above the box at (5.5, 2.5): down its right side at best
+    box_side = math.hypot(0.5 + margin, 1.5) + math.hypot(1.5 - margin, 10.0) - 2.0
+    s = states(state(9.0, 0.0), state(-8.0, 0.0, config=3), state(5.5, 4.0))
+    length, bearing = ln.route_length(s, with_bearing=True)
+    assert straight <= float(length[0]) <= 1.03 * straight + 0.1  # the grid's moves: at most 2.7% longer
+    assert through_gaps - 0.05 <= float(length[1]) <= 1.03 * through_gaps + 0.1
+    assert float(length[2]) >= box_side > math.hypot(2.0, 11.5) - 2.0
+    assert float(bearing[0]) == pytest.approx(math.atan2(-7.5, -1.5), abs=0.1)  # towards the goal's centre
+    # configuration 4: between the box at (-5, 4) and wall A the robot has 0.28 m to spare a side,
+    # less than the margin, so from below the box the route leaves to the left, round the box
+    length, bearing = ln.route_length(states(state(-5.0, 2.6, config=4)), with_bearing=True)
+    assert math.pi / 2 < float(bearing[0]) <= math.pi
+    assert float(ln.route_length(states(state(-5.0, 2.6, config=1)))[0]) < float(length[0]) - 0.5
+    # configuration 1, 0.65 m from wall B's face above its gap (inside the margin): valued from the
+    # free floor beside it, not through the wall from the floor beyond it (2.8 m from the goal disc)
+    near, free = ln.route_length(states(state(2.2, -2.3), state(2.0, -2.3)))
+    assert float(near) >= float(free) > 6.0
 
 
 def test_bad_input_is_refused_with_what_to_fix(problem):

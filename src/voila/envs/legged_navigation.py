@@ -86,6 +86,7 @@ START_X = (-9.0, -6.7)  # b_0: x ~ U[-9, -6.7], y ~ U[-2.625, 2.625], theta = 0,
 START_Y = (-2.625, 2.625)
 START_REGIONS = ("start", "free")  # where sample_start puts the robot: b_0's region, or anywhere it fits
 HEURISTIC_SPEED = 1.25  # m/s: the top command 1 m/s with a 4-sigma tracking error (1.2) and lateral drift (0.2)
+HEURISTIC_TURN_RATE = 1.0  # rad/s: the top turn command 0.8 rad/s with a 4-sigma tracking error (0.2)
 
 # --- Camera ---
 IMAGE_SIZE = 32  # 32 x 32 pixels, one ray per column
@@ -175,12 +176,13 @@ def boxes_of(walls: torch.Tensor) -> torch.Tensor:
     return torch.cat([wall_boxes, obstacles], dim=1)
 
 
-def collides(x: torch.Tensor, y: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-    """Whether the robot's disc at (x, y) overlaps a box or the boundary: ``[B], [B], [B, 8, 4] -> [B]`` bool."""
+def collides(x: torch.Tensor, y: torch.Tensor, boxes: torch.Tensor, radius: float = ROBOT_RADIUS) -> torch.Tensor:
+    """Whether a disc of ``radius`` (the robot's) at (x, y) overlaps a box or the boundary:
+    ``[B], [B], [B, 8, 4] -> [B]`` bool."""
     dx = (boxes[..., 0] - x[:, None]).clamp(min=0) + (x[:, None] - boxes[..., 1]).clamp(min=0)
     dy = (boxes[..., 2] - y[:, None]).clamp(min=0) + (y[:, None] - boxes[..., 3]).clamp(min=0)
-    hit = (dx * dx + dy * dy < ROBOT_RADIUS**2).any(dim=1)
-    limit = ARENA_HALF_SIZE - ROBOT_RADIUS
+    hit = (dx * dx + dy * dy < radius**2).any(dim=1)
+    limit = ARENA_HALF_SIZE - radius
     return hit | (x.abs() > limit) | (y.abs() > limit)
 
 
@@ -522,6 +524,9 @@ class LeggedNavigationTask(Task):
     discount: float = DISCOUNT  # gamma
     max_steps: int = MAX_STEPS  # episode length limit
     num_actions: int = NUM_ACTIONS  # the six body-velocity commands
+    heuristic_speed: float = HEURISTIC_SPEED  # m/s the heuristic covers the route at
+    heuristic_turn_rate: float = HEURISTIC_TURN_RATE  # rad/s it turns towards the route at (inf: heading ignored)
+    heuristic_whole_actions: bool = True  # the heuristic counts whole actions (rounded up), else fractional
 
     def sample_initial_states(
         self, n: int, generator: torch.Generator | None = None, device: torch.device | str | None = None
@@ -558,47 +563,174 @@ class LeggedNavigationTask(Task):
         return self.reward_and_terminal(states, actions, next_states)[0]
 
     def heuristic_value(self, states: torch.Tensor) -> torch.Tensor:
-        """An optimistic value along the shortest route through the walls' gaps: ``[B, 10] -> [B]``;
-        terminal states are worth 0.
+        """An optimistic value along the shortest route to the goal: ``[B, 10] -> [B]``; terminal
+        states are worth 0.
 
-        The route (:func:`route_length`) crosses each wall still ahead (x below its plane) inside its
-        gap, boxes ignored; n = the fewest actions that cover it at HEURISTIC_SPEED (2.5 m per action,
+        The route (:func:`route_length`) is the shortest path the robot fits along with a margin,
+        around the walls and boxes; its time is its length at ``heuristic_speed`` plus the turn
+        from the heading to the direction the route leaves in at ``heuristic_turn_rate``; n = the
+        fewest actions that last as long (``heuristic_whole_actions``; else that time in actions,
         at least 1); value = n - 1 step rewards, then the goal reward, discounted.
         """
-        n = torch.ceil(route_length(states) / (HEURISTIC_SPEED * ACTION_DURATION)).clamp(min=1)
+        length, bearing = route_length(states, with_bearing=True)
+        turn = torch.atan2(states[:, 2] * bearing.sin() - states[:, 3] * bearing.cos(),
+                           states[:, 2] * bearing.cos() + states[:, 3] * bearing.sin()).abs()
+        seconds = length / self.heuristic_speed + turn / self.heuristic_turn_rate
+        n = seconds / ACTION_DURATION
+        n = (torch.ceil(n) if self.heuristic_whole_actions else n).clamp(min=1)
         value = goal_return(n, self.step_reward, self.goal_reward, self.discount)
         return select(self.is_terminal(states), torch.zeros_like(value), value)
 
 
-def route_length(states: torch.Tensor, rounds: int = 3) -> torch.Tensor:
-    """Length of the shortest path from each state's (x, y) to the goal disc that crosses every
-    wall still ahead (x < its plane) inside its gap, boxes ignored: ``[B, 10] -> [B]`` metres.
+ROUTE_CELL = 0.1  # m, the spacing of the route field's grid
+# The grid moves of the route field, (rows, columns): the 16 neighbours within two cells in
+# lowest terms, so a straight path at any heading is at most 2.7% longer on the grid than off it.
+_ROUTE_MOVES = tuple((di, dj) for di in range(-2, 3) for dj in range(-2, 3) if math.gcd(abs(di), abs(dj)) == 1)
+ROUTE_NODES = round(2 * ARENA_HALF_SIZE / ROUTE_CELL) + 1  # per side: x, y = -10, -9.9, ..., 10
+ROUTE_CLEARANCE = 0.3  # m the route keeps between the robot's disc and every wall and box (a noisy gait's margin)
 
-    A wall's crossing point lies on its plane, its y within the gap less the robot's radius; each
-    round moves every crossing point to where the straight line between its neighbours on the
-    path meets the plane, clamped to the gap (the path length is convex in the crossing points,
-    and this is its exact minimiser in one point with the others fixed).
+
+@functools.lru_cache(maxsize=64)
+def _route_field(walls: tuple[float, float, float, float]) -> torch.Tensor:
+    """The geodesic distance to the goal disc and its gradient over a grid of the arena, for one
+    configuration (xA, gA, xB, gB): ``-> [3, N, N]`` float64 (distance in metres, d/dx, d/dy;
+    row i is y = -10 + i ROUTE_CELL, column j is x = -10 + j ROUTE_CELL).
+
+    The distance runs through the nodes where the robot's disc, ROUTE_CLEARANCE wider, fits
+    (walls, boxes and boundary: a lane the robot only just fits through is closed) by the grid's
+    16 moves, from 0 at the nodes inside the goal disc; every other node then takes the distance
+    at its nearest free node plus the way there, so that a state near an obstacle, or in a closed
+    lane, is valued by the free nodes beside it, not by those beyond the obstacle. Computed once
+    per configuration (cached, ~0.4 s), on one thread: its ~10,000 operations on 40K nodes each
+    take microseconds, and more threads only add waits (minutes on a machine whose cores are busy).
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _route_field_on_one_thread(walls)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _route_field_on_one_thread(walls: tuple[float, float, float, float]) -> torch.Tensor:
+    """:func:`_route_field`, computed."""
+    n = ROUTE_NODES
+    line = torch.linspace(-ARENA_HALF_SIZE, ARENA_HALF_SIZE, n, dtype=torch.float64)
+    y, x = torch.meshgrid(line, line, indexing="ij")
+    boxes = boxes_of(torch.tensor([walls], dtype=torch.float64)).expand(n * n, -1, -1)
+    free = ~collides(x.flatten(), y.flatten(), boxes, ROBOT_RADIUS + ROUTE_CLEARANCE).reshape(n, n)
+    distance = torch.where(in_goal(x, y) & free, 0.0, torch.inf)
+
+    def shifted(grid: torch.Tensor, di: int, dj: int, fill: float) -> torch.Tensor:
+        """``grid[i + di, j + dj]`` at every node (i, j), ``fill`` beyond the grid."""
+        padded = torch.nn.functional.pad(grid[None], (2, 2, 2, 2), mode="constant", value=fill)[0]
+        return padded[2 + di : 2 + di + n, 2 + dj : 2 + dj + n]
+
+    # a two-node move is open where both nodes beside its midpoint are free too (no hop over a
+    # closed lane one node wide)
+    moves = []  # (di, dj, length, [n, n] cost from each node: the length, inf where the move is closed)
+    for di, dj in _ROUTE_MOVES:
+        length = ROUTE_CELL * math.hypot(di, dj)
+        cost = torch.full((n, n), length, dtype=torch.float64)
+        if max(abs(di), abs(dj)) == 2:
+            mids = ((di // 2, 0), (di // 2, dj)) if abs(di) == 2 else ((0, dj // 2), (di, dj // 2))
+            beside = [shifted(free.double(), a, b, 0.0) > 0 for a, b in mids]
+            cost = torch.where(beside[0] & beside[1], cost, torch.inf)
+        moves.append((di, dj, length, cost))
+
+    def relax(d: torch.Tensor) -> torch.Tensor:
+        """One pass of every open move into every node."""
+        best = d
+        for di, dj, _, cost in moves:
+            best = torch.minimum(best, shifted(d, di, dj, math.inf) + cost)
+        return best
+
+    for _ in range(n * n):  # Bellman-Ford over the free nodes: settles within n^2 passes (a few hundred in practice)
+        relaxed = torch.where(free, relax(distance), torch.inf)
+        if torch.equal(relaxed, distance):
+            break
+        distance = relaxed
+    # every other node: the distance at its nearest free node (by the grid's moves), plus the way
+    # there; nearest, not least, so that a node beside a wall does not take the value of the far side
+    source, away = distance.clone(), torch.where(free, 0.0, torch.inf)
+    for _ in range(n * n):
+        nearer = away
+        for di, dj, length, _ in moves:
+            reach = shifted(away, di, dj, math.inf) + length
+            closer = reach < nearer
+            source = torch.where(closer, shifted(source, di, dj, math.inf), source)
+            nearer = torch.minimum(nearer, reach)
+        if torch.equal(nearer, away):
+            break
+        away = nearer
+    distance = torch.where(free, distance, source + away)
+    distance = distance.clamp(max=4 * ARENA_HALF_SIZE * n * ROUTE_CELL)  # nodes no path reaches: far, finite
+    d_dy, d_dx = torch.gradient(distance, spacing=ROUTE_CELL)
+    return torch.stack([distance, d_dx, d_dy])
+
+
+class _RouteTables:
+    """The route fields of the configurations seen so far, as one table per (dtype, device):
+    ``table [K * N * N, 3]`` (distance, d/dx, d/dy per node; configuration k's nodes from k N^2)
+    and ``keys [K, 4]``. A batch of states is matched against the known configurations (a few
+    comparisons; sorting the batch's rows for its unique ones costs ~1.4 ms a call), and only a
+    configuration not seen before rebuilds the table (at most MAX_KEYS kept)."""
+
+    MAX_KEYS = 64
+
+    def __init__(self):
+        self.keys: list[tuple[float, ...]] = []
+        self.tables: dict[tuple[torch.dtype, torch.device], tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def lookup(self, walls: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``walls [B, 4] -> (table [K * N * N, 3], which [B])``: each row's configuration index k."""
+        found = self._match(walls)
+        if found is None:
+            new = [tuple(row) for row in torch.unique(walls.to(torch.float64), dim=0).tolist()]
+            self.keys = list(dict.fromkeys(self.keys + new))
+            if len(self.keys) > self.MAX_KEYS:
+                self.keys = new
+            fields = torch.stack([_route_field(key) for key in self.keys])
+            table = fields.permute(0, 2, 3, 1).reshape(-1, 3).to(dtype=walls.dtype, device=walls.device).contiguous()
+            keys = torch.tensor(self.keys, dtype=torch.float64).to(dtype=walls.dtype, device=walls.device)
+            self.tables = {(walls.dtype, walls.device): (table, keys)}
+            found = self._match(walls)
+        if found is None:
+            raise ValueError("LeggedNavigation states' wall parameters (dimensions 6-9) must be finite")
+        return found
+
+    def _match(self, walls: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+        table, keys = self.tables.get((walls.dtype, walls.device), (None, None))
+        if keys is None:
+            return None
+        match = (walls[:, None, :] == keys[None]).all(dim=2)  # [B, K]
+        return (table, match.to(torch.uint8).argmax(dim=1)) if bool(match.any(dim=1).all()) else None
+
+
+_ROUTE_TABLES = _RouteTables()
+
+
+def route_length(states: torch.Tensor, with_bearing: bool = False):
+    """Length of the shortest path from each state's (x, y) to the goal disc that the robot's
+    disc fits along (around the walls, through their gaps, around the boxes): ``[B, 10] -> [B]``
+    metres, interpolated bilinearly in the configuration's :func:`_route_field`; ``with_bearing``:
+    also the direction the path leaves in (radians, ``[B]``: down the field's gradient).
     """
     x, y = states[:, 0], states[:, 1]
-    x_a, g_a, x_b, g_b = states[:, 6:10].unbind(dim=1)
-    half = GAP_WIDTH / 2 - ROBOT_RADIUS
-    goal_x, goal_y = torch.full_like(x, GOAL_CENTRE[0]), torch.full_like(y, GOAL_CENTRE[1])
-    # waypoints: start, crossing of A, crossing of B, goal centre; a wall not ahead sits at the start
-    ahead_a, ahead_b = x < x_a, x < x_b
-    cx_a, cx_b = select(ahead_a, x_a, x), select(ahead_b, x_b, x)
-    cy_a, cy_b = select(ahead_a, g_a, y), select(ahead_b, g_b, y)
-
-    def crossing(before_x, before_y, cross_x, after_x, after_y, gap, ahead):
-        share = ((cross_x - before_x).abs() / (after_x - before_x).abs().clamp(min=1e-6)).clamp(0, 1)
-        line_y = before_y + share * (after_y - before_y)
-        return select(ahead, torch.minimum(torch.maximum(line_y, gap - half), gap + half), y)
-
-    for _ in range(rounds):
-        cy_a = crossing(x, y, cx_a, cx_b, cy_b, g_a, ahead_a)
-        cy_b = crossing(cx_a, cy_a, cx_b, goal_x, goal_y, g_b, ahead_b)
-    legs = (torch.hypot(cx_a - x, cy_a - y) + torch.hypot(cx_b - cx_a, cy_b - cy_a)
-            + torch.hypot(goal_x - cx_b, goal_y - cy_b))
-    return (legs - GOAL_RADIUS).clamp(min=0)
+    if states.shape[0] == 0:
+        return (x.clone(), x.clone()) if with_bearing else x.clone()
+    table, which = _ROUTE_TABLES.lookup(states[:, 6:10])
+    n = ROUTE_NODES
+    u = ((x + ARENA_HALF_SIZE) / ROUTE_CELL).clamp(0, n - 1.001)
+    v = ((y + ARENA_HALF_SIZE) / ROUTE_CELL).clamp(0, n - 1.001)
+    j, i = u.floor(), v.floor()
+    fu, fv = (u - j)[:, None], (v - i)[:, None]
+    corner = which * (n * n) + i.long() * n + j.long()
+    values = ((table[corner] * (1 - fu) + table[corner + 1] * fu) * (1 - fv)
+              + (table[corner + n] * (1 - fu) + table[corner + n + 1] * fu) * fv)
+    if not with_bearing:
+        return values[:, 0]
+    return values[:, 0], torch.atan2(-values[:, 2], -values[:, 1])
 
 
 def stumble_shares(states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> dict[str, float]:

@@ -12,6 +12,7 @@ import torch
 import voila
 from voila.envs import legged_navigation as ln
 from voila.learning.data import collect_problem
+from voila.pomdp import unchecked
 from voila.problems import Problem, Split
 from voila.problems import spec as problem_spec
 
@@ -360,6 +361,15 @@ def test_bad_input_is_refused_with_what_to_fix(problem):
         problem.simulator.log_likelihood(s, a, torch.zeros(2, 3, 32, 32))
     with pytest.raises(ValueError, match=r"shape \[B, 10\]"):
         problem.simulator.sample_next_states(s[:, :6], a)
+    with pytest.raises(ValueError, match=r"shape \[B, 10\]"):
+        problem.task.heuristic_value(s[:, :9])
+    lost = s.clone()
+    lost[1, 0] = math.nan
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        problem.task.heuristic_value(lost)
+    with unchecked():  # the planner's hot path: a NaN position gives a NaN value, not an index error
+        h = problem.task.heuristic_value(lost)
+    assert bool(torch.isfinite(h[0])) and bool(torch.isnan(h[1]))
 
 
 def test_an_empty_batch_gives_empty_results(problem):

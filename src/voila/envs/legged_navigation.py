@@ -572,6 +572,7 @@ class LeggedNavigationTask(Task):
         fewest actions that last as long (``heuristic_whole_actions``; else that time in actions,
         at least 1); value = n - 1 step rewards, then the goal reward, discounted.
         """
+        check_states(states, STATE_DIM)
         length, bearing = route_length(states, with_bearing=True)
         turn = torch.atan2(states[:, 2] * bearing.sin() - states[:, 3] * bearing.cos(),
                            states[:, 2] * bearing.cos() + states[:, 3] * bearing.sin()).abs()
@@ -579,7 +580,8 @@ class LeggedNavigationTask(Task):
         n = seconds / ACTION_DURATION
         n = (torch.ceil(n) if self.heuristic_whole_actions else n).clamp(min=1)
         value = goal_return(n, self.step_reward, self.goal_reward, self.discount)
-        return select(self.is_terminal(states), torch.zeros_like(value), value)
+        terminal = collided_states(states) | in_goal(states[:, 0], states[:, 1])  # is_terminal, checked above
+        return select(terminal, torch.zeros_like(value), value)
 
 
 ROUTE_CELL = 0.1  # m, the spacing of the route field's grid
@@ -723,7 +725,7 @@ def route_length(states: torch.Tensor, with_bearing: bool = False):
     n = ROUTE_NODES
     u = ((x + ARENA_HALF_SIZE) / ROUTE_CELL).clamp(0, n - 1.001)
     v = ((y + ARENA_HALF_SIZE) / ROUTE_CELL).clamp(0, n - 1.001)
-    j, i = u.floor(), v.floor()
+    j, i = u.nan_to_num(0.0).floor(), v.nan_to_num(0.0).floor()  # a NaN position: a NaN length, not a bad index
     fu, fv = (u - j)[:, None], (v - i)[:, None]
     corner = which * (n * n) + i.long() * n + j.long()
     values = ((table[corner] * (1 - fu) + table[corner + 1] * fu) * (1 - fv)

@@ -18,3 +18,18 @@ def test_select_equals_where_on_finite_floats(dtype):
     assert torch.equal(select(mask[:, None], pair, -pair), torch.where(mask[:, None], pair, -pair))
     strided = torch.rand(20_000, generator=g) < 0.5
     assert torch.equal(select(strided[::2], a, b), torch.where(strided[::2], a, b))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16, torch.int16, torch.bool])
+def test_transposed_equals_a_contiguous_transpose(dtype):
+    from voila.ops import transposed
+
+    g = torch.Generator().manual_seed(1)
+    x = (torch.randn(1000, 9, generator=g) * 100).to(dtype)
+    for tensor in (x, x[::2], x[:, 1:], torch.empty(0, 9, dtype=dtype)):  # strided views, an empty one
+        out = transposed(tensor)
+        assert out.is_contiguous() and out.dtype == dtype and out.shape == tensor.t().shape
+        assert torch.equal(out, tensor.t().contiguous())
+    out = transposed(x)
+    out[0, 0] = 0  # a copy: x is untouched
+    assert torch.equal(x[0, 0], (torch.randn(1000, 9, generator=torch.Generator().manual_seed(1)) * 100).to(dtype)[0, 0])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy
 import torch
 
 
@@ -14,6 +15,21 @@ def select(mask: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor
     ``mask`` bool, broadcastable with ``a`` and ``b`` (one float dtype).
     """
     return torch.lerp(b, a, mask.view(torch.uint8).to(a.dtype))
+
+
+def transposed(x: torch.Tensor) -> torch.Tensor:
+    """``x.t().contiguous()`` of a 2-D ``x [B, A] -> [A, B]``, exactly.
+
+    On the CPU through numpy, whose transposing copy of a short trailing dimension is 2-3x faster
+    than torch's (39 against 100 us at 8,192 x 9, float32); elsewhere, and for dtypes numpy has
+    no equal of (bfloat16), torch's own.
+    """
+    if x.device.type == "cpu" and x.dtype in _NUMPY_DTYPES:
+        return torch.from_numpy(numpy.ascontiguousarray(x.numpy().T))
+    return x.t().contiguous()
+
+
+_NUMPY_DTYPES = (torch.float32, torch.float64, torch.int64, torch.int32, torch.int16, torch.uint8, torch.bool)
 
 
 def bfloat16_is_fast(device: torch.device | str = "cpu") -> bool:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import torch
 
-from voila.ops import select
+from voila.ops import select, transposed
 from voila.pomdp import Task, WorldModel, check_actions, check_observations, check_states, default_device, goal_return
 
 ARENA_WIDTH = 2.0
@@ -66,11 +66,20 @@ def goal_offsets(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(x, y) minus the centre of each point's floor's goal, in ``x``'s dtype: ``[B] x 3 -> [B], [B]``.
 
-    ``goals`` is ((x, y) of the lower floor's goal, (x, y) of the upper's). (Both differences are
-    taken and one kept, branch-free: :func:`voila.ops.select`.)
+    ``goals`` is ((x, y) of the lower floor's goal, (x, y) of the upper's). (Each point's centre is
+    a lerp between the two by the 0/1 floor, branch-free and exact: :func:`voila.ops.select`.)
     """
-    (lower_x, lower_y), (upper_x, upper_y) = goals
-    return select(lower_floor, x - lower_x, x - upper_x), select(lower_floor, y - lower_y, y - upper_y)
+    (lower_x, lower_y), (upper_x, upper_y) = goal_centres(tuple(map(tuple, goals)), x.dtype, x.device)
+    lower = lower_floor.view(torch.uint8).to(x.dtype)
+    return x - torch.lerp(upper_x, lower_x, lower), y - torch.lerp(upper_y, lower_y, lower)
+
+
+@functools.lru_cache(maxsize=64)
+def goal_centres(
+    goals: tuple[tuple[float, float], tuple[float, float]], dtype: torch.dtype, device: torch.device
+) -> tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+    """``goals`` ((x, y) of the lower floor's goal, (x, y) of the upper's) as 0-d tensors, cached."""
+    return tuple(tuple(torch.tensor(c, dtype=dtype, device=device) for c in goal) for goal in goals)
 
 
 def in_goal(
@@ -141,7 +150,7 @@ def observation_means(states: torch.Tensor) -> torch.Tensor:
     disjoint): its x is gathered per point as a sum over the bands (one term non-zero), so each
     reading takes one test instead of one per wall.
     """
-    x, y = states.t().contiguous()  # contiguous columns: these many tests are faster on them
+    x, y = transposed(states)  # contiguous columns: these many tests are faster on them
     readings = torch.empty(states.shape[0], 4, dtype=states.dtype, device=states.device)  # stack() is 10x slower
     in_band = torch.zeros_like(x)  # 1 where y lies in some wall's band
     wall_x = torch.zeros_like(x)  # that wall's x (0 elsewhere)

@@ -24,14 +24,16 @@ Belief nodes:
   model without one); both valid where ``observed [Nb]`` bool, set when a simulation first joins
   the branch (a branch never joined needs no observation).
 - ``scratch [Nb]`` int64: work space of :meth:`BeliefTree.representatives` (which position stands for a node).
-- ``psi [Nb, A]``: preferences Psi(b, a); entries of unexpanded actions hold the prior.
-- ``psi_set [Nb, A]`` (0/1 in the search dtype): 1 where ``psi`` holds a value of the PORPP update
-  (the action was expanded at the node's last backup), 0 where the action has never been updated;
-  such an action enters its first update from the reference preference, whatever its order.
-- ``action_rank [Nb, A]`` int16: a random permutation of the actions per node, the order in which
-  action progressive widening opens them (a uniform draw from a pool of ``ORDER_POOL`` uniformly
-  random permutations made with the tree: sorting fresh keys for every new node took a sixth of
-  the search time).
+- ``psi [Nb, A]``: preferences Psi(b, a) where the action was expanded at the node's last backup
+  (a value of the PORPP update), ``UNSET_PSI`` where the action has never been updated; such an
+  action enters its first update from the reference preference, whatever its order (a marker
+  value instead of a 0/1 table: one table fewer to gather and write on every level).
+- ``action_order [Nb]`` int32: which random permutation of the actions the node opens them in
+  under action progressive widening: a row of ``action_orders [P, A]`` int16 (the rank of each
+  action; ``P`` = ``ORDER_POOL`` uniformly random permutations made with the tree, each node drawing
+  one uniformly: sorting fresh keys for every new node took a sixth of the search time, and
+  writing the drawn row into a per-node ``[Nb, A]`` table a thirtieth). :meth:`BeliefTree.action_ranks`
+  reads the ranks of given nodes.
 
 Action nodes (columns):
 
@@ -44,6 +46,9 @@ Action nodes (columns):
   one twice as large, so every insertion is amortised O(1)).
 
 ``child_pool [P]`` int64: belief-node ids, the children of each action node contiguous in its block.
+
+``action_nodes`` (0-d int64): how many action nodes have a visit, counted by the planner as it
+expands them (counting the table at the end of a plan took 2% of the plan).
 """
 
 from __future__ import annotations
@@ -57,11 +62,12 @@ from voila.ops import select
 SINK = 0  # row of the sink belief node (its action nodes are flat ids 0 .. A - 1)
 ROOT = 1  # row of the root belief node
 LEAF_ESTIMATES = ("min", "mean", "mean_minus_sd")  # how a node combines its arrivals' leaf values into H(b)
-CLEARED = (  # the tables an empty node holds zeros in (and leaf_total: +inf or 0 by the leaf estimate)
-    "visits", "leaf_square", "weighted_value", "psi", "psi_set", "observed",
+CLEARED = (  # the tables an empty node holds zeros in (leaf_total: +inf or 0 by the leaf estimate; psi: UNSET_PSI)
+    "visits", "leaf_square", "weighted_value", "observed",
     "action_visits", "action_return", "num_children", "child_start", "child_capacity",
 )
-ORDER_POOL = 1 << 16  # random action orders drawn once per tree (fewer for very many actions), one per new node
+UNSET_PSI = 1e30  # psi of an action never updated at its node: far above any preference (inf in float16)
+ORDER_POOL = 1 << 12  # random action orders drawn once per tree, one per new node (73 KB for 9 actions: a pool of 65,536 missed the cache, 3x slower to read)
 CLEAR_CHUNK = 1 << 15  # rows cleared at a time, ahead of the rows handed out
 
 
@@ -99,8 +105,7 @@ class BeliefTree:
             "observed": ((), torch.bool),
             "scratch": ((), i64),
             "psi": (a, dtype),
-            "psi_set": (a, dtype),
-            "action_rank": (a, torch.int16),
+            "action_order": ((), torch.int32),
             "action_visits": (a, f64),
             "action_return": (a, f64),
             "num_children": (a, i64),
@@ -150,13 +155,15 @@ class BeliefTree:
         self._clean_end = max(self._clean_end, self.num_nodes)
         self.num_nodes = 0
         self.pool_used = 0
+        self.action_nodes = torch.zeros((), dtype=torch.long, device=self.device)
         self.new_nodes(2, parent=torch.zeros(2, dtype=torch.long, device=self.device), generator=generator)
 
     def _clear(self, rows: slice) -> None:
-        """Empty belief nodes in ``rows``: counts, sums, preferences and child blocks 0, the
-        leaf total +inf (``leaf_estimate="min"``) or 0."""
+        """Empty belief nodes in ``rows``: counts, sums and child blocks 0, preferences
+        ``UNSET_PSI``, the leaf total +inf (``leaf_estimate="min"``) or 0."""
         for name in CLEARED:
             self.tables[name][rows].zero_()
+        self.tables["psi"][rows].fill_(UNSET_PSI)
         self.tables["leaf_total"][rows].fill_(torch.inf if self.leaf_mode == "min" else 0.0)
 
     def reserve(self, rows: int) -> None:
@@ -186,19 +193,22 @@ class BeliefTree:
         """Append ``n`` empty belief nodes under action nodes ``parent [n]`` (flat ids); returns
         their rows. ``state [n, S]``: the successor states that open the branches (unset for the
         sink and the root); their observations are drawn later (``observed`` 0). The rows are empty
-        (:meth:`reset`, :meth:`reserve`): a new node's preferences are all 0, the uniform reference
-        policy until its first backup writes the prior.
+        (:meth:`reset`, :meth:`reserve`): a new node's preferences are all ``UNSET_PSI``.
         """
         self.reserve(n)
         rows = slice(self.num_nodes, self.num_nodes + n)
         t = self.tables
         t["parent"][rows] = parent
-        pick = torch.randint(self.action_orders.shape[0], (n,), generator=generator, device=self.device)
-        t["action_rank"][rows] = self.action_orders.index_select(0, pick)
+        t["action_order"][rows] = torch.randint(self.action_orders.shape[0], (n,), generator=generator, device=self.device)
         if state is not None:
             t["state"][rows] = state
         self.num_nodes += n
         return rows
+
+    def action_ranks(self, nodes: torch.Tensor) -> torch.Tensor:
+        """The rank of every action in the opening order of ``nodes [B]``: ``-> [B, A]`` int16
+        (action a opens as the (rank + 1)-th)."""
+        return self.action_orders.index_select(0, self.tables["action_order"].index_select(0, nodes))
 
     def representatives(self, nodes: torch.Tensor) -> torch.Tensor:
         """Which positions of ``nodes [M]`` (belief-node ids, with repeats) stand for their node,

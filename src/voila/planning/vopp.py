@@ -109,11 +109,11 @@ from dataclasses import dataclass
 import torch
 
 from voila.belief import ParticleBelief
-from voila.ops import select
+from voila.ops import select, transposed
 from voila.options import check_kinds
 from voila.planning import parallel
 from voila.planning.base import Planner
-from voila.planning.tree import LEAF_ESTIMATES, ROOT, SINK, BeliefTree
+from voila.planning.tree import LEAF_ESTIMATES, ROOT, SINK, UNSET_PSI, BeliefTree
 from voila.pomdp import Task, WorldModel, unchecked
 
 
@@ -225,6 +225,7 @@ class VOPP(Planner):
         self.num_actions = world_model.num_actions
         self.gamma = task.discount if config.gamma is None else config.gamma
         self._log_num_actions_over_eta = math.log(self.num_actions) / config.eta
+        self._eta_base2 = config.eta / math.log(2)  # eta log2(e): preferences scaled for exp2 and log2
         use_heuristic = config.leaf_value == "heuristic" and callable(getattr(task, "heuristic_value", None))
         self._heuristic = task.heuristic_value if use_heuristic else None
         self.tree: BeliefTree | None = None
@@ -235,6 +236,8 @@ class VOPP(Planner):
         self._worker_key: int | None = None  # this planner's id in its worker pool
         self._fresh_tree = False  # the tree was just made (here): the first plan uses it as it is
         self._context_dim = 0  # width C of the world model's likelihood context (set with the tree)
+        self._closed_logit: torch.Tensor | None = None  # 0-d logit of actions action widening keeps closed (set with the tree)
+        self._unset_psi: torch.Tensor | None = None  # 0-d UNSET_PSI in the search dtype (set with the tree)
         if config.num_workers > 1:
             self._workers = parallel.worker_pool(task, world_model, config.num_workers)
             self._worker_key = parallel.register_planner(self, self._workers)
@@ -291,7 +294,7 @@ class VOPP(Planner):
             root_psi = torch.where(expanded, tree["psi"][ROOT], torch.nan)
             root_q = torch.where(expanded, tree["action_return"][ROOT] / root_visits.clamp(min=1), torch.nan)
             action = int(torch.where(expanded, root_psi, -torch.inf).argmax())
-            num_action_nodes = int(torch.count_nonzero(tree["action_visits"][ROOT : tree.num_nodes]))
+            num_action_nodes = int(tree.action_nodes)
         info = {
             "simulations": simulations,
             "sim_steps": int(sim_steps),
@@ -403,6 +406,10 @@ class VOPP(Planner):
                 self._context_dim = wm.likelihood_context(probe, probe_action).shape[1]
             capacity = max(4 * max(self.config.num_parallel_sims, self.config.max_parallel_sims), INITIAL_TREE_ROWS)
             self._generator = torch.Generator(device).manual_seed(self.config.seed)
+            dtype = self.config.dtype
+            closed = max(_CLOSED_LOGIT, -torch.finfo(dtype).max / 16)  # lerp's end - start must stay finite
+            self._closed_logit = torch.tensor(closed, dtype=dtype, device=device)
+            self._unset_psi = torch.tensor(UNSET_PSI, dtype=dtype, device=device)
             self.tree = BeliefTree(
                 self.num_actions, wm.state_dim, wm.latent_shape, obs_dtype, self.config.dtype, device, capacity,
                 self._generator, self.config.leaf_estimate, self._context_dim,
@@ -452,14 +459,15 @@ class VOPP(Planner):
         return levels, steps, len(levels) - 1
 
     def _sample_actions(self, logits: torch.Tensor) -> torch.Tensor:
-        """a ~ softmax(logits) per row by inverse CDF: ``[B, A] -> [B]`` int64.
+        """a ~ softmax(logits ln 2) per row (``logits`` in base 2, :func:`_exp2_shifted`) by inverse
+        CDF: ``[B, A] -> [B]`` int64.
 
         Works on the transposed ``[A, B]`` copy: reductions over a short leading dimension run
         as a few long vector operations, which is markedly faster on CPU than along dim 1.
         """
-        columns = logits.t().contiguous()
-        weights = _exp_shifted(columns, columns.amax(dim=0, keepdim=True))
-        cumulative = torch.cumsum(weights, dim=0)
+        columns = transposed(logits)
+        weights = _exp2_shifted(columns, columns.amax(dim=0, keepdim=True))
+        cumulative = _prefix_sums(weights)
         u = torch.rand(1, logits.shape[0], generator=self._generator, device=logits.device, dtype=logits.dtype)
         # 0/1 floats: a sum over bools converts them to int64 first, a slow copy
         below = torch.lt(cumulative, u * cumulative[-1:], out=torch.empty_like(cumulative))
@@ -482,13 +490,15 @@ class VOPP(Planner):
 
         # Act from the reference policy softmax(eta Psi(b, .)) over the actions PW opens, then step.
         # Opened actions never backed up at the node are tried first (uniformly among them).
-        # (The closed actions are masked last: an untried action PW has not opened stays closed.)
-        logits = (tree["psi"].index_select(0, nodes) * cfg.eta).masked_fill_(
-            tree["psi_set"].index_select(0, nodes) == 0, _UNTRIED_LOGIT
-        )
+        # (Untried actions hold UNSET_PSI, clamped to _UNTRIED_LOGIT; the closed actions are masked
+        # last: an untried action PW has not opened stays closed. The mask is a 0/1 lerp, as
+        # opened - rank is an integer: masked_fill_ with a random mask branches per element and
+        # costs 10x more on CPU.)
+        logits = (tree["psi"].index_select(0, nodes) * self._eta_base2).clamp_(max=_UNTRIED_LOGIT)
         if cfg.k_a < self.num_actions:
             opened = torch.ceil(cfg.k_a * tree["visits"].index_select(0, nodes) ** cfg.alpha_a).clamp_(1, self.num_actions)
-            logits.masked_fill_(tree["action_rank"].index_select(0, nodes) >= opened.to(torch.int16)[:, None], -torch.inf)
+            is_open = (opened.to(logits.dtype)[:, None] - tree.action_ranks(nodes)).clamp_(0, 1)
+            logits = torch.lerp(self._closed_logit, logits, is_open)
         actions = self._sample_actions(logits)
         next_states = wm.sample_next_states(states, actions, generator=generator)
         rewards, terminal = task.reward_and_terminal(states, actions, next_states)
@@ -513,8 +523,11 @@ class VOPP(Planner):
 
         # Progressive widening for every group at once.
         visits = tree.flat("action_visits").index_select(0, action_node)
+        # A group's members are all active (finished simulations sit at the sink): N(a) equals
+        # its size where the action node had no visit before.
+        tree.action_nodes += (active & (rank == 0) & (visits == group_size)).sum()
         old_children = tree.flat("num_children").index_select(0, action_node)
-        allowed = torch.ceil(cfg.k_o * visits**cfg.alpha_o).long()
+        allowed = torch.ceil(cfg.k_o * _power(visits, cfg.alpha_o)).long()
         widen = torch.minimum((allowed - old_children).clamp(min=0), group_size) * going_on
         creates = rank < widen
         children = old_children + widen
@@ -668,12 +681,13 @@ class VOPP(Planner):
     def _log_sum_exp(self, psi: torch.Tensor) -> torch.Tensor:
         """V = (1/eta) log sum_a exp(eta Psi[:, a]): ``[B, A] -> [B]``.
 
-        On the transposed ``[A, B]`` copy, as in :meth:`_sample_actions` (reductions along a row of
-        9 are slow on CPU); the clamp in ``_exp_shifted`` keeps exp off denormals, where
+        In base 2 (eta log2(e) Psi, exp2 and log2: ``exp`` costs 2.6x ``exp2`` on CPU), on the
+        transposed ``[A, B]`` copy, as in :meth:`_sample_actions` (reductions along a row of 9 are
+        slow on CPU); the clamp in ``_exp2_shifted`` keeps exp2 off denormals, where
         ``torch.logsumexp`` is twice as slow."""
-        scaled = (psi * self.config.eta).t().contiguous()
+        scaled = transposed(psi * self._eta_base2)
         top = scaled.amax(dim=0, keepdim=True)
-        return (top[0] + torch.log(_exp_shifted(scaled, top).sum(dim=0))) / self.config.eta
+        return (top[0] + torch.log2(_exp2_shifted(scaled, top).sum(dim=0))) / self._eta_base2
 
     def _prior(self, nodes: torch.Tensor) -> torch.Tensor:
         """The reference preference H(b) + (1/eta) log pi_0(a | b) = H(b) - log|A| / eta (pi_0
@@ -684,12 +698,10 @@ class VOPP(Planner):
     def _current_psi(self, nodes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Psi(b, .) of ``nodes [B]`` with every action not yet updated at the reference preference,
         and that reference: ``-> [B, A], [B, 1]``."""
-        tree = self.tree
         prior = self._prior(nodes)
-        psi = torch.lerp(
-            prior.expand(-1, self.num_actions), tree["psi"].index_select(0, nodes), tree["psi_set"].index_select(0, nodes)
-        )
-        return psi, prior
+        psi = self.tree["psi"].index_select(0, nodes)
+        unset = torch.ge(psi, UNSET_PSI / 2, out=torch.empty_like(psi))  # 0/1 in the search dtype
+        return torch.lerp(psi, prior.expand(-1, self.num_actions), unset), prior
 
     def _values(self, nodes: torch.Tensor) -> torch.Tensor:
         """V(b) of ``nodes [B] -> [B]``."""
@@ -715,10 +727,9 @@ class VOPP(Planner):
             q = tree["action_return"].index_select(0, nodes).to(self.config.dtype) / action_visits.to(
                 self.config.dtype
             ).clamp_(min=1)
-            psi = torch.lerp(prior.expand(-1, self.num_actions), psi - self._log_sum_exp(psi)[:, None] + q, expanded)
-            tree["psi"].index_copy_(0, nodes, psi)
-            tree["psi_set"].index_copy_(0, nodes, expanded)
-            value = self._log_sum_exp(psi)
+            updated = psi - self._log_sum_exp(psi)[:, None] + q
+            tree["psi"].index_copy_(0, nodes, torch.lerp(self._unset_psi, updated, expanded))
+            value = self._log_sum_exp(torch.lerp(prior.expand(-1, self.num_actions), updated, expanded))
             if self.config.partial_value == "leaf":  # H(b) until every action of b has been tried
                 value = torch.lerp(prior[:, 0] + self._log_num_actions_over_eta, value, expanded.amin(dim=1))
             weighted = tree["visits"].index_select(0, nodes) * value.double()
@@ -779,7 +790,25 @@ class LevelCost:
         return _power_of_two_at_most(budget_s / (self._per_sim or 1e-12))
 
 
-_UNTRIED_LOGIT = 1e4  # eta Psi of an opened action not yet tried at a node: far above any preference
+_UNTRIED_LOGIT = 1e4  # eta log2(e) Psi of an opened action not yet tried at a node: far above any preference
+_CLOSED_LOGIT = -1e30  # eta log2(e) Psi of an action action widening has not opened (weight 2^-115 of the largest, as -inf's in _exp2_shifted)
+
+
+def _prefix_sums(x: torch.Tensor) -> torch.Tensor:
+    """The cumulative sums of ``x [A, B]`` along dim 0, in place: row by row for a few rows on the
+    CPU (``torch.cumsum`` along a short leading dimension scans each column alone, 2-3x slower
+    at 9 x 8,192), ``torch.cumsum`` otherwise."""
+    if x.device.type != "cpu" or x.shape[0] > 16:
+        return torch.cumsum(x, dim=0)
+    for row in range(1, x.shape[0]):
+        x[row] += x[row - 1]
+    return x
+
+
+def _power(x: torch.Tensor, exponent: float) -> torch.Tensor:
+    """``x ** exponent``, as two square roots where the exponent is 1/4 (on CPU, float64 ``pow``
+    costs 2.5x as much; square roots are exact at perfect fourth powers, where ceil needs it)."""
+    return x.sqrt().sqrt_() if exponent == 0.25 else x**exponent
 
 
 def _power_of_two_at_most(x: float) -> int:
@@ -787,7 +816,7 @@ def _power_of_two_at_most(x: float) -> int:
     return 1 << (max(int(x), 1).bit_length() - 1)
 
 
-def _exp_shifted(x: torch.Tensor, top: torch.Tensor) -> torch.Tensor:
-    """exp(x - top) with the exponent clamped at -80: terms below e^-80 relative to the largest do
-    not count, and the clamp keeps exp off the (very slow, on CPU) denormal range."""
-    return torch.exp((x - top).clamp_(min=-80.0))
+def _exp2_shifted(x: torch.Tensor, top: torch.Tensor) -> torch.Tensor:
+    """2^(x - top) with the exponent clamped at -115 (about e^-80): terms below that relative to the
+    largest do not count, and the clamp keeps exp2 off the (very slow, on CPU) denormal range."""
+    return torch.exp2((x - top).clamp_(min=-115.0))

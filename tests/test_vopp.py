@@ -176,6 +176,20 @@ def test_backup_matches_brute_force_value(start, leaf):
     assert action == 2  # moving right is the only way to the goal
 
 
+def test_expanded_action_counts_match_the_visit_table():
+    """The per-node count of expanded actions (kept as the descent expands them, read by the
+    backup's "every action tried" test) and the plan's action-node count equal a count over
+    the visit table, on a problem where simulations end in the middle of a level."""
+    config = voila.VOPPConfig(num_parallel_sims=512, max_depth=4, depth_beta=4, simulations=512 * 6, seed=3)
+    planner = voila.VOPP(ChainTask(), ChainWorld(), config)
+    _, info = planner.plan(ParticleBelief(torch.full((8, 1), 2.0)), time_budget_s=60.0)
+    tree = planner.tree
+    expanded = tree["action_visits"][: tree.num_nodes] > 0
+    assert torch.equal(tree["num_expanded"][: tree.num_nodes].long(), expanded.sum(dim=1))
+    assert info["action_nodes"] == int(expanded[1:].sum()) > 0
+    assert bool((tree["num_expanded"][2 : tree.num_nodes] < 3).any())  # some node has untried actions
+
+
 def test_brute_force_reference_is_sane():
     # One step from x = 3: right reaches the goal with 0.7 (10) or stays (-1 + 0.9 * h(3) = 4.4).
     task = ChainTask()

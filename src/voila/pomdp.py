@@ -228,8 +228,9 @@ class Task(abc.ABC):
 
 def goal_return(n: torch.Tensor, step_reward: float, goal_reward: float, discount: float) -> torch.Tensor:
     """The discounted return of n - 1 step rewards, then the goal reward on the n-th step:
-    ``[B] -> [B]``; n >= 1, whole or fractional (a heuristic's distance in actions)."""
-    discounted = discount ** (n - 1)
+    ``[B] -> [B]``; n >= 1, whole or fractional (a heuristic's distance in actions). (gamma^(n-1)
+    as 2^((n-1) log2 gamma): ``pow`` with a tensor exponent costs several times ``exp2`` on CPU.)"""
+    discounted = torch.exp2((n - 1) * math.log2(discount)) if discount > 0 else (n == 1).to(n.dtype)
     return step_reward * (1 - discounted) / (1 - discount) + discounted * goal_reward
 
 

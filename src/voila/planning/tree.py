@@ -28,6 +28,9 @@ Belief nodes:
   (a value of the PORPP update), ``UNSET_PSI`` where the action has never been updated; such an
   action enters its first update from the reference preference, whatever its order (a marker
   value instead of a 0/1 table: one table fewer to gather and write on every level).
+- ``num_expanded [Nb]`` int16: how many of the node's actions have a visit (counted by the planner
+  as it expands them: the backup asks whether all have been tried, and a plan reports how many
+  action nodes it made, without a pass over ``action_visits``).
 - ``action_order [Nb]`` int32: which random permutation of the actions the node opens them in
   under action progressive widening: a row of ``action_orders [P, A]`` int16 (the rank of each
   action; ``P`` = ``ORDER_POOL`` uniformly random permutations made with the tree, each node drawing
@@ -46,9 +49,6 @@ Action nodes (columns):
   one twice as large, so every insertion is amortised O(1)).
 
 ``child_pool [P]`` int64: belief-node ids, the children of each action node contiguous in its block.
-
-``action_nodes`` (0-d int64): how many action nodes have a visit, counted by the planner as it
-expands them (counting the table at the end of a plan took 2% of the plan).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ SINK = 0  # row of the sink belief node (its action nodes are flat ids 0 .. A - 
 ROOT = 1  # row of the root belief node
 LEAF_ESTIMATES = ("min", "mean", "mean_minus_sd")  # how a node combines its arrivals' leaf values into H(b)
 CLEARED = (  # the tables an empty node holds zeros in (leaf_total: +inf or 0 by the leaf estimate; psi: UNSET_PSI)
-    "visits", "leaf_square", "weighted_value", "observed",
+    "visits", "leaf_square", "weighted_value", "observed", "num_expanded",
     "action_visits", "action_return", "num_children", "child_start", "child_capacity",
 )
 UNSET_PSI = 1e30  # psi of an action never updated at its node: far above any preference (inf in float16)
@@ -106,6 +106,7 @@ class BeliefTree:
             "scratch": ((), i64),
             "psi": (a, dtype),
             "action_order": ((), torch.int32),
+            "num_expanded": ((), torch.int16),
             "action_visits": (a, f64),
             "action_return": (a, f64),
             "num_children": (a, i64),
@@ -155,7 +156,6 @@ class BeliefTree:
         self._clean_end = max(self._clean_end, self.num_nodes)
         self.num_nodes = 0
         self.pool_used = 0
-        self.action_nodes = torch.zeros((), dtype=torch.long, device=self.device)
         self.new_nodes(2, parent=torch.zeros(2, dtype=torch.long, device=self.device), generator=generator)
 
     def _clear(self, rows: slice) -> None:

@@ -294,7 +294,7 @@ class VOPP(Planner):
             root_psi = torch.where(expanded, tree["psi"][ROOT], torch.nan)
             root_q = torch.where(expanded, tree["action_return"][ROOT] / root_visits.clamp(min=1), torch.nan)
             action = int(torch.where(expanded, root_psi, -torch.inf).argmax())
-            num_action_nodes = int(tree.action_nodes)
+            num_action_nodes = int(tree["num_expanded"][ROOT : tree.num_nodes].sum())
         info = {
             "simulations": simulations,
             "sim_steps": int(sim_steps),
@@ -518,14 +518,18 @@ class VOPP(Planner):
         group_start = (torch.cumsum(group_size, 0) - group_size).index_select(0, group)
         group_size = group_size.index_select(0, group)
         rank = torch.arange(n, device=device) - group_start
+        # Each action node's first position (its going-on and its finished simulations are two
+        # groups) counts it at its belief node where it had no visit before.
+        first_of_node = torch.ones(n, dtype=torch.bool, device=device)
+        torch.ne(action_node[1:], action_node[:-1], out=first_of_node[1:])
+        unvisited = tree.flat("action_visits").index_select(0, action_node) == 0
+        opened_now = first_of_node & active & unvisited
+        tree["num_expanded"].index_add_(0, action_node // self.num_actions, opened_now.view(torch.uint8).to(torch.int16))
         tree.flat("action_visits").index_add_(0, action_node, active.double())
         tree.flat("action_return").index_add_(0, action_node, select(active, rewards, torch.zeros_like(rewards)).double())
 
         # Progressive widening for every group at once.
         visits = tree.flat("action_visits").index_select(0, action_node)
-        # A group's members are all active (finished simulations sit at the sink): N(a) equals
-        # its size where the action node had no visit before.
-        tree.action_nodes += (active & (rank == 0) & (visits == group_size)).sum()
         old_children = tree.flat("num_children").index_select(0, action_node)
         allowed = torch.ceil(cfg.k_o * _power(visits, cfg.alpha_o)).long()
         widen = torch.minimum((allowed - old_children).clamp(min=0), group_size) * going_on
@@ -545,7 +549,7 @@ class VOPP(Planner):
         slots = (block_start + old_children + rank).index_select(0, created)
         tree.child_pool.index_copy_(0, slots, new_ids.index_select(0, created))
         tree.flat("num_children").index_copy_(0, created_under, children.index_select(0, created))
-        pick = (torch.rand(n, generator=generator, device=device, dtype=torch.float64) * children).long()
+        pick = (torch.rand(n, generator=generator, device=device) * children).long()
         pick = torch.minimum(pick, (children - 1).clamp(min=0))
         new_branch = pick >= old_children
         creator = (group_start + pick - old_children).clamp(0, n - 1)
@@ -731,7 +735,8 @@ class VOPP(Planner):
             tree["psi"].index_copy_(0, nodes, torch.lerp(self._unset_psi, updated, expanded))
             value = self._log_sum_exp(torch.lerp(prior.expand(-1, self.num_actions), updated, expanded))
             if self.config.partial_value == "leaf":  # H(b) until every action of b has been tried
-                value = torch.lerp(prior[:, 0] + self._log_num_actions_over_eta, value, expanded.amin(dim=1))
+                all_tried = torch.eq(tree["num_expanded"].index_select(0, nodes), self.num_actions, out=torch.empty_like(value))
+                value = torch.lerp(prior[:, 0] + self._log_num_actions_over_eta, value, all_tried)
             weighted = tree["visits"].index_select(0, nodes) * value.double()
             delta = weighted - tree["weighted_value"].index_select(0, nodes)
             tree.flat("action_return").index_add_(0, tree["parent"].index_select(0, nodes), gamma * delta)
@@ -801,7 +806,7 @@ def _prefix_sums(x: torch.Tensor) -> torch.Tensor:
     if x.device.type != "cpu" or x.shape[0] > 16:
         return torch.cumsum(x, dim=0)
     for row in range(1, x.shape[0]):
-        x[row] += x[row - 1]
+        x[row].add_(x[row - 1])
     return x
 
 

@@ -33,3 +33,14 @@ def test_transposed_equals_a_contiguous_transpose(dtype):
     out = transposed(x)
     out[0, 0] = 0  # a copy: x is untouched
     assert torch.equal(x[0, 0], (torch.randn(1000, 9, generator=torch.Generator().manual_seed(1)) * 100).to(dtype)[0, 0])
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16])
+def test_repeated_equals_an_expanded_copy(dtype):
+    from voila.ops import repeated
+
+    x = torch.randn(1000, generator=torch.Generator().manual_seed(2)).to(dtype)
+    for tensor, k in ((x, 9), (x[::3], 4), (x[:0], 9)):
+        out = repeated(tensor, k)
+        assert out.is_contiguous() and out.dtype == dtype
+        assert torch.equal(out, tensor[:, None].expand(-1, k))

@@ -109,7 +109,7 @@ from dataclasses import dataclass
 import torch
 
 from voila.belief import ParticleBelief
-from voila.ops import select, transposed
+from voila.ops import repeated, select, transposed
 from voila.options import check_kinds
 from voila.planning import parallel
 from voila.planning.base import Planner
@@ -695,17 +695,19 @@ class VOPP(Planner):
 
     def _prior(self, nodes: torch.Tensor) -> torch.Tensor:
         """The reference preference H(b) + (1/eta) log pi_0(a | b) = H(b) - log|A| / eta (pi_0
-        uniform, H(b) the node's current leaf estimate): ``[B] -> [B, 1]``."""
+        uniform, H(b) the node's current leaf estimate) in every action's column: ``[B] -> [B, A]``
+        (a contiguous copy: operations that broadcast a ``[B, 1]`` column over 9 cost 4-5x the
+        same operation on equal shapes on CPU)."""
         prior = self.tree.leaf_estimate(nodes) - self._log_num_actions_over_eta
-        return prior.to(self.config.dtype)[:, None]
+        return repeated(prior.to(self.config.dtype), self.num_actions)
 
     def _current_psi(self, nodes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Psi(b, .) of ``nodes [B]`` with every action not yet updated at the reference preference,
-        and that reference: ``-> [B, A], [B, 1]``."""
+        and that reference in every column (:meth:`_prior`): ``-> [B, A], [B, A]``."""
         prior = self._prior(nodes)
         psi = self.tree["psi"].index_select(0, nodes)
         unset = torch.ge(psi, UNSET_PSI / 2, out=torch.empty_like(psi))  # 0/1 in the search dtype
-        return torch.lerp(psi, prior.expand(-1, self.num_actions), unset), prior
+        return torch.lerp(psi, prior, unset), prior
 
     def _values(self, nodes: torch.Tensor) -> torch.Tensor:
         """V(b) of ``nodes [B] -> [B]``."""
@@ -733,7 +735,7 @@ class VOPP(Planner):
             ).clamp_(min=1)
             updated = psi - self._log_sum_exp(psi)[:, None] + q
             tree["psi"].index_copy_(0, nodes, torch.lerp(self._unset_psi, updated, expanded))
-            value = self._log_sum_exp(torch.lerp(prior.expand(-1, self.num_actions), updated, expanded))
+            value = self._log_sum_exp(torch.lerp(prior, updated, expanded))
             if self.config.partial_value == "leaf":  # H(b) until every action of b has been tried
                 all_tried = torch.eq(tree["num_expanded"].index_select(0, nodes), self.num_actions, out=torch.empty_like(value))
                 value = torch.lerp(prior[:, 0] + self._log_num_actions_over_eta, value, all_tried)

@@ -64,13 +64,14 @@ def columns(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 def goal_offsets(
     x: torch.Tensor, y: torch.Tensor, lower_floor: torch.Tensor, goals: Sequence[Sequence[float]]
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(x, y) minus the centre of each point's floor's goal, in ``x``'s dtype: ``[B] x 3 -> [B], [B]``.
+    """(x, y) minus the centre of each point's floor's goal, in ``x``'s dtype: ``[B] x 3 -> [B], [B]``
+    (``lower_floor`` bool, or 0/1 in ``x``'s dtype).
 
     ``goals`` is ((x, y) of the lower floor's goal, (x, y) of the upper's). (Each point's centre is
     a lerp between the two by the 0/1 floor, branch-free and exact: :func:`voila.ops.select`.)
     """
     (lower_x, lower_y), (upper_x, upper_y) = goal_centres(tuple(map(tuple, goals)), x.dtype, x.device)
-    lower = lower_floor.view(torch.uint8).to(x.dtype)
+    lower = lower_floor.view(torch.uint8).to(x.dtype) if lower_floor.dtype == torch.bool else lower_floor
     return x - torch.lerp(upper_x, lower_x, lower), y - torch.lerp(upper_y, lower_y, lower)
 
 
@@ -110,25 +111,34 @@ def next_states_of(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     wall, or crosses a short wall's x while the start or end y lies strictly inside that wall's
     band; a move whose end point is in the true goal of the robot's floor is never blocked.
     (The tests run on [B] columns against Python constants, a loop over the walls' x positions:
-    broadcasting [B, 4] comparisons is several times slower on CPU. "The start or end y strictly
-    inside (lo, hi)" is tested as max(y, y') > lo and min(y, y') < hi, the same for bands taller
-    than a move's vertical step, which ``_walls_by_x`` checks.)
+    broadcasting [B, 4] comparisons is several times slower on CPU; and in 0/1 floats, and = *,
+    or = max: a comparison written as a float costs half one written as a bool. "The start or
+    end y strictly inside (lo, hi)" is tested as max(y, y') > lo and min(y, y') < hi, the same for
+    bands taller than a move's vertical step, which ``_walls_by_x`` checks.)
     """
-    cx, cy = columns(states)
+    cx, cy = transposed(states)
     nx, ny = attempted_moves(cx, cy, actions)
-    lower = cy <= MIDDLE_WALL_Y
-    blocked = (nx < 0) | (nx > ARENA_WIDTH) | (ny < 0) | (ny > ARENA_HEIGHT)
-    blocked |= (lower & (ny > MIDDLE_WALL_Y)) | ((cy >= MIDDLE_WALL_Y) & (ny < MIDDLE_WALL_Y))
+    lt, le, gt, ge, either = torch.lt, torch.le, torch.gt, torch.ge, torch.maximum
+    lower = _flag(le, cy, MIDDLE_WALL_Y)
+    blocked = either(either(_flag(lt, nx, 0.0), _flag(gt, nx, ARENA_WIDTH)), either(_flag(lt, ny, 0.0), _flag(gt, ny, ARENA_HEIGHT)))
+    blocked = either(blocked, either(lower * _flag(gt, ny, MIDDLE_WALL_Y), _flag(ge, cy, MIDDLE_WALL_Y) * _flag(lt, ny, MIDDLE_WALL_Y)))
     y_low, y_high = torch.minimum(cy, ny), torch.maximum(cy, ny)
     for wx, bands in WALLS_BY_X:
-        crosses_x = ((cx <= wx) & (nx > wx)) | ((cx >= wx) & (nx < wx))
+        crosses_x = either(_flag(le, cx, wx) * _flag(gt, nx, wx), _flag(ge, cx, wx) * _flag(lt, nx, wx))
         (lo, hi), *others = bands
-        in_band = (y_high > lo) & (y_low < hi)
+        in_band = _flag(gt, y_high, lo) * _flag(lt, y_low, hi)
         for lo, hi in others:
-            in_band |= (y_high > lo) & (y_low < hi)
-        blocked |= crosses_x & in_band
-    passes = ~blocked | in_goal(nx, ny, lower, TRUE_GOALS)
-    return torch.stack([select(passes, nx, cx), select(passes, ny, cy)], dim=1)
+            in_band = either(in_band, _flag(gt, y_high, lo) * _flag(lt, y_low, hi))
+        blocked = either(blocked, crosses_x * in_band)
+    dx, dy = goal_offsets(nx, ny, lower, TRUE_GOALS)
+    in_true_goal = _flag(le, dx * dx + dy * dy + GOAL_EPS, GOAL_RADIUS_SQ)  # in_goal's test
+    stays = torch.addcmul(blocked, blocked, in_true_goal, value=-1)  # blocked and not into the goal
+    return torch.stack([torch.lerp(nx, cx, stays), torch.lerp(ny, cy, stays)], dim=1)
+
+
+def _flag(compare, a: torch.Tensor, b: float) -> torch.Tensor:
+    """``compare(a, b)`` (torch.lt, le, gt or ge) as 0/1 in ``a``'s dtype: ``[B] -> [B]``."""
+    return compare(a, b, out=torch.empty_like(a))
 
 
 def _disjoint_bands() -> tuple[tuple[float, float, float], ...]:

@@ -30,7 +30,11 @@ from voila.problems import DEFAULT_PROBLEM, make
 
 def import_commit(rev: str, root: Path) -> str:
     """Extract ``src/voila`` of ``rev`` under ``root/voila_base`` with its imports renamed; -> the package name."""
-    archive = subprocess.run(["git", "archive", rev, "src/voila"], check=True, capture_output=True).stdout
+    repository = Path(__file__).resolve().parents[1]
+    result = subprocess.run(["git", "archive", rev, "src/voila"], cwd=repository, capture_output=True)
+    if result.returncode:
+        raise SystemExit(f"--base {rev}: git archive failed in {repository}: {result.stderr.decode().strip()}")
+    archive = result.stdout
     subprocess.run(["tar", "-x", "-C", str(root)], input=archive, check=True)
     package = root / "voila_base"
     (root / "src" / "voila").rename(package)

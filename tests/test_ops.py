@@ -44,3 +44,14 @@ def test_repeated_equals_an_expanded_copy(dtype):
         out = repeated(tensor, k)
         assert out.is_contiguous() and out.dtype == dtype
         assert torch.equal(out, tensor[:, None].expand(-1, k))
+
+
+def test_transposed_and_repeated_keep_autograd():
+    from voila.ops import repeated, transposed
+
+    x = torch.randn(50, 3, requires_grad=True)
+    (transposed(x) * torch.arange(150.0).view(3, 50)).sum().backward()
+    assert torch.equal(x.grad, torch.arange(150.0).view(3, 50).t())
+    v = torch.randn(50, requires_grad=True)
+    repeated(v, 4).sum().backward()
+    assert torch.equal(v.grad, torch.full((50,), 4.0))

@@ -364,6 +364,11 @@ def test_bad_inputs_raise_clear_errors():
         voila.VOPPConfig(num_candidates=1)
     with pytest.raises(ValueError, match="leaf_estimate"):
         voila.VOPPConfig(leaf_estimate="max")
+    with pytest.raises(ValueError, match="float32's range.*float16"):
+        voila.VOPPConfig(dtype=torch.float16)
+    # bfloat16 has float32's range: the marker of untried actions fits, and a plan runs.
+    bf16 = voila.VOPP(problem.task, problem.true_model, voila.VOPPConfig(dtype=torch.bfloat16, num_parallel_sims=64, simulations=128))
+    assert 0 <= bf16.plan(belief, 5.0)[0] < 9
 
 
 def test_floor_positioning_plan_reports_search_numbers():

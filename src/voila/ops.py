@@ -21,10 +21,10 @@ def transposed(x: torch.Tensor) -> torch.Tensor:
     """``x.t().contiguous()`` of a 2-D ``x [B, A] -> [A, B]``, exactly.
 
     On the CPU through numpy, whose transposing copy of a short trailing dimension is 2-3x faster
-    than torch's (39 against 100 us at 8,192 x 9, float32); elsewhere, and for dtypes numpy has
-    no equal of (bfloat16), torch's own.
+    than torch's (39 against 100 us at 8,192 x 9, float32); elsewhere, for dtypes numpy has no
+    equal of (bfloat16) and for tensors autograd tracks, torch's own.
     """
-    if x.device.type == "cpu" and x.dtype in _NUMPY_DTYPES:
+    if _numpy_can_copy(x):
         return torch.from_numpy(numpy.ascontiguousarray(x.numpy().T))
     return x.t().contiguous()
 
@@ -33,14 +33,19 @@ def repeated(x: torch.Tensor, k: int) -> torch.Tensor:
     """``x [B]`` in each of ``k`` columns, contiguous: ``-> [B, k]``, exactly.
 
     On the CPU through numpy's repeat (1.7x faster than torch's expand-and-copy at 8,192 x 9);
-    elsewhere, and for dtypes numpy has no equal of, torch's.
+    otherwise (as :func:`transposed`) torch's.
     """
-    if x.device.type == "cpu" and x.dtype in _NUMPY_DTYPES:
+    if _numpy_can_copy(x):
         return torch.from_numpy(numpy.repeat(x.numpy()[:, None], k, axis=1))
     return x[:, None].expand(-1, k).contiguous()
 
 
 _NUMPY_DTYPES = (torch.float32, torch.float64, torch.int64, torch.int32, torch.int16, torch.uint8, torch.bool)
+
+
+def _numpy_can_copy(x: torch.Tensor) -> bool:
+    """Whether ``x`` can be read through numpy: on the CPU, a dtype numpy has, not tracked by autograd."""
+    return x.device.type == "cpu" and x.dtype in _NUMPY_DTYPES and not x.requires_grad
 
 
 def bfloat16_is_fast(device: torch.device | str = "cpu") -> bool:

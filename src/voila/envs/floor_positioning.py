@@ -56,8 +56,9 @@ def attempted_moves(x: torch.Tensor, y: torch.Tensor, actions: torch.Tensor) -> 
 
 
 def columns(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """x and y of ``states [B, 2]`` as two ``[B]`` views (strided: elementwise tests on them are
-    faster than a transposing copy first)."""
+    """x and y of ``states [B, 2]`` as two ``[B]`` views (strided, no copy; :func:`next_states_of`
+    and :func:`observation_means`, which run many tests on them, take contiguous copies instead,
+    :func:`voila.ops.transposed`)."""
     return states[:, 0], states[:, 1]
 
 
@@ -68,7 +69,7 @@ def goal_offsets(
     (``lower_floor`` bool, or 0/1 in ``x``'s dtype).
 
     ``goals`` is ((x, y) of the lower floor's goal, (x, y) of the upper's). (Each point's centre is
-    a lerp between the two by the 0/1 floor, branch-free and exact: :func:`voila.ops.select`.)
+    a lerp between the two by the 0/1 floor: branch-free, and exact at weights 0 and 1.)
     """
     (lower_x, lower_y), (upper_x, upper_y) = goal_centres(tuple(map(tuple, goals)), x.dtype, x.device)
     lower = lower_floor.view(torch.uint8).to(x.dtype) if lower_floor.dtype == torch.bool else lower_floor

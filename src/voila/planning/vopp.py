@@ -186,7 +186,11 @@ class VOPPConfig:
             (self.leaf_estimate in LEAF_ESTIMATES, f"leaf_estimate must be one of {LEAF_ESTIMATES}, got {self.leaf_estimate!r}"),
             (self.simulations is None or self.simulations >= 1, "simulations must be >= 1 or None"),
             (self.target_iterations is None or self.target_iterations >= 1, "target_iterations must be >= 1 or None"),
-            (self.dtype.is_floating_point, f"dtype must be a float dtype, got {self.dtype}"),
+            (
+                self.dtype.is_floating_point and torch.finfo(self.dtype).max > 1e3 * UNSET_PSI,
+                f"dtype must be a float dtype with float32's range (float32, float64 or bfloat16), got {self.dtype}: "
+                f"the tree marks untried actions with {UNSET_PSI:g}",
+            ),
             (self.num_workers >= 1, f"num_workers must be >= 1, got {self.num_workers}"),
             (
                 self.num_workers == 1 or self.device in (None, "cpu"),
@@ -406,10 +410,8 @@ class VOPP(Planner):
                 self._context_dim = wm.likelihood_context(probe, probe_action).shape[1]
             capacity = max(4 * max(self.config.num_parallel_sims, self.config.max_parallel_sims), INITIAL_TREE_ROWS)
             self._generator = torch.Generator(device).manual_seed(self.config.seed)
-            dtype = self.config.dtype
-            closed = max(_CLOSED_LOGIT, -torch.finfo(dtype).max / 16)  # lerp's end - start must stay finite
-            self._closed_logit = torch.tensor(closed, dtype=dtype, device=device)
-            self._unset_psi = torch.tensor(UNSET_PSI, dtype=dtype, device=device)
+            self._closed_logit = torch.tensor(_CLOSED_LOGIT, dtype=self.config.dtype, device=device)
+            self._unset_psi = torch.tensor(UNSET_PSI, dtype=self.config.dtype, device=device)
             self.tree = BeliefTree(
                 self.num_actions, wm.state_dim, wm.latent_shape, obs_dtype, self.config.dtype, device, capacity,
                 self._generator, self.config.leaf_estimate, self._context_dim,

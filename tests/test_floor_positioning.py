@@ -209,3 +209,30 @@ def test_heuristic_counts_the_fewest_moves_to_the_goal_disc(problem):
         h = float(task.heuristic_value(torch.tensor([[x, y]], dtype=torch.float64))[0])
         expected = -(1 - 0.99 ** (n - 1)) / 0.01 + 0.99 ** (n - 1) * 100
         assert h == pytest.approx(expected), (x, y, n)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_numpy_and_torch_paths_agree_bit_for_bit(problem, monkeypatch, dtype):
+    """On CPU tensors the hot functions compute through numpy; elsewhere (a GPU) through torch,
+    the same code: forced onto torch here, every output must be the same, of the same kind."""
+    import voila.envs.floor_positioning as fp
+
+    states = _test_states().to(dtype)
+    n = states.shape[0]
+    states = torch.cat([states.repeat_interleave(NUM_ACTIONS, 0), torch.rand(20_000, 2, dtype=dtype) * torch.tensor([2.0, 1.0], dtype=dtype)])
+    actions = torch.cat([torch.arange(NUM_ACTIONS).repeat(n), torch.randint(0, NUM_ACTIONS, (20_000,))])
+    world, task = problem.true_model, problem.task
+    observations = fp.observation_means(states) + 0.01 * torch.randn(states.shape[0], 4, dtype=dtype)
+
+    def outputs():
+        next_states = world.sample_next_states(states, actions)
+        return (next_states, world.observation_means(next_states), world.log_likelihood(next_states, actions, observations),
+                *task.reward_and_terminal(states, actions, next_states), task.is_terminal(next_states), task.heuristic_value(states))
+
+    assert fp.array_namespace(states, actions) is np
+    through_numpy = outputs()
+    monkeypatch.setattr(fp, "array_namespace", lambda *tensors: torch)
+    through_torch = outputs()
+    for a, b in zip(through_numpy, through_torch, strict=True):
+        assert isinstance(a, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b)
+    assert [t.dtype for t in through_numpy] == [dtype] * 4 + [torch.bool, torch.bool, dtype]

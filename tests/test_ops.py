@@ -55,3 +55,25 @@ def test_transposed_and_repeated_keep_autograd():
     v = torch.randn(50, requires_grad=True)
     repeated(v, 4).sum().backward()
     assert torch.equal(v.grad, torch.full((50,), 4.0))
+
+
+def test_array_namespace_reads_cpu_tensors_through_numpy_and_leaves_the_rest_to_torch():
+    import numpy
+
+    from voila.ops import array_namespace, as_arrays, as_tensor, astype, exp2, torch_dtype, transposed
+
+    x, i = torch.randn(6, 2), torch.arange(6)
+    assert array_namespace(x, i) is numpy
+    assert array_namespace(x, x.to(torch.bfloat16)) is torch  # numpy has no bfloat16
+    assert array_namespace(x, torch.randn(3, requires_grad=True)) is torch  # autograd tracks it
+    a, j = as_arrays(numpy, x, i)
+    assert isinstance(a, numpy.ndarray) and isinstance(j, numpy.ndarray)
+    a[0, 0] = 7.0  # a view of the tensor's memory, both ways
+    assert x[0, 0] == 7.0 and as_tensor(a).data_ptr() == x.data_ptr()
+    assert as_arrays(torch, x) == (x,) and as_tensor(x) is x
+    assert torch_dtype(a) == torch.float32 and torch_dtype(a > 0) == torch.bool and torch_dtype(x.double()) == torch.float64
+    assert astype(a > 0, a).dtype == numpy.float32 and astype(x > 0, x.double()).dtype == torch.float64
+    rows = transposed(a)
+    assert isinstance(rows, numpy.ndarray) and rows.flags.c_contiguous and torch.equal(as_tensor(rows), x.t())
+    e = torch.linspace(-30, 30, 10_001)
+    assert torch.equal(as_tensor(exp2(e.numpy())), torch.exp2(e)) and torch.equal(exp2(e), torch.exp2(e))

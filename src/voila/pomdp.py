@@ -22,6 +22,8 @@ from collections.abc import Iterator, Mapping, Sequence
 
 import torch
 
+from voila.ops import astype, exp2
+
 _VALUE_CHECKS = True
 
 
@@ -226,11 +228,12 @@ class Task(abc.ABC):
         return self.is_terminal(next_states)
 
 
-def goal_return(n: torch.Tensor, step_reward: float, goal_reward: float, discount: float) -> torch.Tensor:
+def goal_return(n, step_reward: float, goal_reward: float, discount: float):
     """The discounted return of n - 1 step rewards, then the goal reward on the n-th step:
-    ``[B] -> [B]``; n >= 1, whole or fractional (a heuristic's distance in actions). (gamma^(n-1)
-    as 2^((n-1) log2 gamma): ``pow`` with a tensor exponent costs several times ``exp2`` on CPU.)"""
-    discounted = torch.exp2((n - 1) * math.log2(discount)) if discount > 0 else (n == 1).to(n.dtype)
+    ``[B] -> [B]``, a tensor or a numpy array (:func:`voila.ops.array_namespace`), the kind given;
+    n >= 1, whole or fractional (a heuristic's distance in actions). (gamma^(n-1) as
+    2^((n-1) log2 gamma): ``pow`` with a tensor exponent costs several times ``exp2`` on CPU.)"""
+    discounted = exp2((n - 1) * math.log2(discount)) if discount > 0 else astype(n == 1, n)
     return step_reward * (1 - discounted) / (1 - discount) + discounted * goal_reward
 
 

@@ -6,7 +6,9 @@ STAY); observations are the 4 distances [left, down, right, up] to the nearest w
 with N(0, 0.01^2) noise. The vertical readings are identical on both floors; only within 0.1 m
 of a floor's bottom or top does a short vertical wall reveal which floor the robot is on.
 
-All computations run in the dtype and on the device of the input states.
+All computations run in the dtype and on the device of the input states. The hot functions
+(transition, readings, reward, heuristic) compute on CPU tensors through numpy's kernels, the same
+code on torch's elsewhere (:func:`voila.ops.array_namespace`), with the same values.
 """
 
 from __future__ import annotations
@@ -16,9 +18,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy
 import torch
 
-from voila.ops import select, transposed
+from voila.ops import array_namespace, as_arrays, as_tensor, astype, torch_dtype, transposed
 from voila.pomdp import Task, WorldModel, check_actions, check_observations, check_states, default_device, goal_return
 
 ARENA_WIDTH = 2.0
@@ -49,46 +52,36 @@ def action_deltas(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tenso
     return ((k % 3) - 1).to(dtype) * STEP, ((k // 3) - 1).to(dtype) * STEP
 
 
-def attempted_moves(x: torch.Tensor, y: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The end point of each move before any blocking: ``[B], [B], [B] -> [B], [B]``."""
-    dx, dy = action_deltas(x.dtype, x.device)
-    return x + dx.index_select(0, actions), y + dy.index_select(0, actions)
+def attempted_moves(x, y, actions):
+    """The end point of each move before any blocking: ``[B], [B], [B] -> [B], [B]``, tensors or
+    numpy arrays (:func:`voila.ops.array_namespace`), the kind given."""
+    if isinstance(x, numpy.ndarray):
+        dx, dy = (d.numpy() for d in action_deltas(torch_dtype(x), torch.device("cpu")))
+    else:
+        dx, dy = action_deltas(x.dtype, x.device)
+    return x + dx[actions], y + dy[actions]
 
 
 def columns(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """x and y of ``states [B, 2]`` as two ``[B]`` views (strided, no copy; :func:`next_states_of`
-    and :func:`observation_means`, which run many tests on them, take contiguous copies instead,
-    :func:`voila.ops.transposed`)."""
+    """x and y of ``states [B, 2]`` as two ``[B]`` views (strided, no copy; the hot functions,
+    which run many tests on them, take contiguous copies instead, :func:`voila.ops.transposed`)."""
     return states[:, 0], states[:, 1]
 
 
-def goal_offsets(
-    x: torch.Tensor, y: torch.Tensor, lower_floor: torch.Tensor, goals: Sequence[Sequence[float]]
-) -> tuple[torch.Tensor, torch.Tensor]:
+def goal_offsets(x, y, lower_floor, goals: Sequence[Sequence[float]]):
     """(x, y) minus the centre of each point's floor's goal, in ``x``'s dtype: ``[B] x 3 -> [B], [B]``
-    (``lower_floor`` bool, or 0/1 in ``x``'s dtype).
+    (``lower_floor`` bool), tensors or numpy arrays, the kind given.
 
-    ``goals`` is ((x, y) of the lower floor's goal, (x, y) of the upper's). (Each point's centre is
-    a lerp between the two by the 0/1 floor: branch-free, and exact at weights 0 and 1.)
+    ``goals`` is ((x, y) of the lower floor's goal, (x, y) of the upper's).
     """
-    (lower_x, lower_y), (upper_x, upper_y) = goal_centres(tuple(map(tuple, goals)), x.dtype, x.device)
-    lower = lower_floor.view(torch.uint8).to(x.dtype) if lower_floor.dtype == torch.bool else lower_floor
-    return x - torch.lerp(upper_x, lower_x, lower), y - torch.lerp(upper_y, lower_y, lower)
+    xp = numpy if isinstance(x, numpy.ndarray) else torch
+    (lower_x, lower_y), (upper_x, upper_y) = goals
+    return xp.where(lower_floor, x - lower_x, x - upper_x), xp.where(lower_floor, y - lower_y, y - upper_y)
 
 
-@functools.lru_cache(maxsize=64)
-def goal_centres(
-    goals: tuple[tuple[float, float], tuple[float, float]], dtype: torch.dtype, device: torch.device
-) -> tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
-    """``goals`` ((x, y) of the lower floor's goal, (x, y) of the upper's) as 0-d tensors, cached."""
-    return tuple(tuple(torch.tensor(c, dtype=dtype, device=device) for c in goal) for goal in goals)
-
-
-def in_goal(
-    x: torch.Tensor, y: torch.Tensor, lower_floor: torch.Tensor, goals: Sequence[Sequence[float]]
-) -> torch.Tensor:
+def in_goal(x, y, lower_floor, goals: Sequence[Sequence[float]]):
     """Goal test of the points (x, y) against the goal of each point's floor: ``[B] x 3 -> [B]``
-    bool. ``goals`` as in :func:`goal_offsets`."""
+    bool, of the kind given. ``goals`` as in :func:`goal_offsets`."""
     dx, dy = goal_offsets(x, y, lower_floor, goals)
     return dx * dx + dy * dy + GOAL_EPS <= GOAL_RADIUS_SQ
 
@@ -111,35 +104,31 @@ def next_states_of(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     A move is blocked (state unchanged) if its end point leaves the arena, crosses the middle
     wall, or crosses a short wall's x while the start or end y lies strictly inside that wall's
     band; a move whose end point is in the true goal of the robot's floor is never blocked.
-    (The tests run on [B] columns against Python constants, a loop over the walls' x positions:
-    broadcasting [B, 4] comparisons is several times slower on CPU; and in 0/1 floats, and = *,
-    or = max: a comparison written as a float costs half one written as a bool. "The start or
-    end y strictly inside (lo, hi)" is tested as max(y, y') > lo and min(y, y') < hi, the same for
-    bands taller than a move's vertical step, which ``_walls_by_x`` checks.)
+    (The tests run on contiguous [B] columns against Python constants, a loop over the walls' x
+    positions: broadcasting [B, 4] comparisons is several times slower on CPU. "The start or end y
+    strictly inside (lo, hi)" is tested as max(y, y') > lo and min(y, y') < hi, the same for bands
+    taller than a move's vertical step, which ``_walls_by_x`` checks.)
     """
-    cx, cy = transposed(states)
-    nx, ny = attempted_moves(cx, cy, actions)
-    lt, le, gt, ge, either = torch.lt, torch.le, torch.gt, torch.ge, torch.maximum
-    lower = _flag(le, cy, MIDDLE_WALL_Y)
-    blocked = either(either(_flag(lt, nx, 0.0), _flag(gt, nx, ARENA_WIDTH)), either(_flag(lt, ny, 0.0), _flag(gt, ny, ARENA_HEIGHT)))
-    blocked = either(blocked, either(lower * _flag(gt, ny, MIDDLE_WALL_Y), _flag(ge, cy, MIDDLE_WALL_Y) * _flag(lt, ny, MIDDLE_WALL_Y)))
-    y_low, y_high = torch.minimum(cy, ny), torch.maximum(cy, ny)
+    xp = array_namespace(states, actions)
+    s, a = as_arrays(xp, states, actions)
+    cx, cy = transposed(s)
+    nx, ny = attempted_moves(cx, cy, a)
+    lower = cy <= MIDDLE_WALL_Y
+    blocked = (nx < 0.0) | (nx > ARENA_WIDTH) | (ny < 0.0) | (ny > ARENA_HEIGHT)
+    blocked |= (lower & (ny > MIDDLE_WALL_Y)) | ((cy >= MIDDLE_WALL_Y) & (ny < MIDDLE_WALL_Y))
+    y_low, y_high = xp.minimum(cy, ny), xp.maximum(cy, ny)
     for wx, bands in WALLS_BY_X:
-        crosses_x = either(_flag(le, cx, wx) * _flag(gt, nx, wx), _flag(ge, cx, wx) * _flag(lt, nx, wx))
+        crosses_x = ((cx <= wx) & (nx > wx)) | ((cx >= wx) & (nx < wx))
         (lo, hi), *others = bands
-        in_band = _flag(gt, y_high, lo) * _flag(lt, y_low, hi)
+        in_band = (y_high > lo) & (y_low < hi)
         for lo, hi in others:
-            in_band = either(in_band, _flag(gt, y_high, lo) * _flag(lt, y_low, hi))
-        blocked = either(blocked, crosses_x * in_band)
-    dx, dy = goal_offsets(nx, ny, lower, TRUE_GOALS)
-    in_true_goal = _flag(le, dx * dx + dy * dy + GOAL_EPS, GOAL_RADIUS_SQ)  # in_goal's test
-    stays = torch.addcmul(blocked, blocked, in_true_goal, value=-1)  # blocked and not into the goal
-    return torch.stack([torch.lerp(nx, cx, stays), torch.lerp(ny, cy, stays)], dim=1)
-
-
-def _flag(compare, a: torch.Tensor, b: float) -> torch.Tensor:
-    """``compare(a, b)`` (torch.lt, le, gt or ge) as 0/1 in ``a``'s dtype: ``[B] -> [B]``."""
-    return compare(a, b, out=torch.empty_like(a))
+            in_band |= (y_high > lo) & (y_low < hi)
+        blocked |= crosses_x & in_band
+    stays = blocked & ~in_goal(nx, ny, lower, TRUE_GOALS)
+    out = torch.empty_like(states)
+    (rows,) = as_arrays(xp, out)
+    rows[:, 0], rows[:, 1] = xp.where(stays, cx, nx), xp.where(stays, cy, ny)
+    return out
 
 
 def _disjoint_bands() -> tuple[tuple[float, float, float], ...]:
@@ -161,21 +150,22 @@ def observation_means(states: torch.Tensor) -> torch.Tensor:
     disjoint): its x is gathered per point as a sum over the bands (one term non-zero), so each
     reading takes one test instead of one per wall.
     """
-    x, y = transposed(states)  # contiguous columns: these many tests are faster on them
+    xp = array_namespace(states)
+    (s,) = as_arrays(xp, states)
+    x, y = transposed(s)  # contiguous columns: these many tests are faster on them
     readings = torch.empty(states.shape[0], 4, dtype=states.dtype, device=states.device)  # stack() is 10x slower
-    in_band = torch.zeros_like(x)  # 1 where y lies in some wall's band
-    wall_x = torch.zeros_like(x)  # that wall's x (0 elsewhere)
+    (out,) = as_arrays(xp, readings)
+    seen = wall_x = None  # where y lies in some wall's band; that wall's x (0 elsewhere)
     for lo, hi, wx in BANDS:
-        inside = ((y > lo) & (y < hi)).to(x.dtype)
-        in_band += inside
-        wall_x.add_(inside, alpha=wx)
-    seen = in_band > 0
-    readings[:, 0] = select(seen & (x > wall_x), x - wall_x, x)
-    readings[:, 2] = select(seen & (x < wall_x), wall_x - x, ARENA_WIDTH - x)
+        inside = (y > lo) & (y < hi)
+        seen = inside if seen is None else seen | inside
+        wall_x = astype(inside, x) * wx if wall_x is None else wall_x + astype(inside, x) * wx
+    out[:, 0] = xp.where(seen & (x > wall_x), x - wall_x, x)
+    out[:, 2] = xp.where(seen & (x < wall_x), wall_x - x, ARENA_WIDTH - x)
     under_middle_wall = (x > 0) & (x < ARENA_WIDTH)
-    readings[:, 1] = select(under_middle_wall & (y > MIDDLE_WALL_Y), torch.minimum(y, y - MIDDLE_WALL_Y), y)
-    readings[:, 3] = select(
-        under_middle_wall & (y < MIDDLE_WALL_Y), torch.minimum(ARENA_HEIGHT - y, MIDDLE_WALL_Y - y), ARENA_HEIGHT - y
+    out[:, 1] = xp.where(under_middle_wall & (y > MIDDLE_WALL_Y), xp.minimum(y, y - MIDDLE_WALL_Y), y)
+    out[:, 3] = xp.where(
+        under_middle_wall & (y < MIDDLE_WALL_Y), xp.minimum(ARENA_HEIGHT - y, MIDDLE_WALL_Y - y), ARENA_HEIGHT - y
     )
     return readings
 
@@ -208,7 +198,7 @@ class FloorPositioningWorld(WorldModel):
         check_actions(actions, NUM_ACTIONS, next_states.shape[0])
         means = observation_means(next_states)
         noise = torch.randn(means.shape, generator=generator, dtype=means.dtype, device=means.device)
-        return means + OBS_STD * noise
+        return torch.add(means, noise, alpha=OBS_STD)
 
     def log_likelihood(
         self, next_states: torch.Tensor, actions: torch.Tensor, observations: torch.Tensor
@@ -217,8 +207,10 @@ class FloorPositioningWorld(WorldModel):
         check_states(next_states, 2, "next_states")
         check_actions(actions, NUM_ACTIONS, next_states.shape[0])
         check_observations(observations, self.obs_shape, next_states.shape[0])
-        z = (observations - observation_means(next_states).to(observations.dtype)) / OBS_STD
-        return -0.5 * (z**2).sum(dim=1) - 4 * math.log(OBS_STD * math.sqrt(2 * math.pi))
+        xp = array_namespace(next_states, observations)
+        means, o = as_arrays(xp, observation_means(next_states), observations)
+        z = (o - astype(means, o)) / OBS_STD
+        return as_tensor(-0.5 * (z * z).sum(axis=1) - 4 * math.log(OBS_STD * math.sqrt(2 * math.pi)))
 
 
 @dataclass(frozen=True)
@@ -254,8 +246,9 @@ class FloorPositioningTask(Task):
     def is_terminal(self, next_states: torch.Tensor) -> torch.Tensor:
         """In the true goal of the state's floor: ``[B, 2] -> [B]`` bool."""
         check_states(next_states, 2, "next_states")
-        x, y = columns(next_states)
-        return in_goal(x, y, y <= MIDDLE_WALL_Y, self.true_goals)
+        xp = array_namespace(next_states)
+        x, y = transposed(*as_arrays(xp, next_states))
+        return as_tensor(in_goal(x, y, y <= MIDDLE_WALL_Y, self.true_goals))
 
     def reward_and_terminal(
         self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor
@@ -264,14 +257,18 @@ class FloorPositioningTask(Task):
         check_states(states, 2)
         check_actions(actions, NUM_ACTIONS, states.shape[0])
         check_states(next_states, 2, "next_states")
-        x, y = columns(states)
+        xp = array_namespace(states, actions, next_states)
+        s, a, s_next = as_arrays(xp, states, actions, next_states)
+        x, y = transposed(s)
         lower = y <= MIDDLE_WALL_Y
-        attempted_x, attempted_y = attempted_moves(x, y, actions)
+        attempted_x, attempted_y = attempted_moves(x, y, a)
         entered_false = in_goal(attempted_x, attempted_y, lower, self.false_goals)
         entered_false &= ~in_goal(x, y, lower, self.false_goals)
-        ongoing = self.step_reward + self.false_goal_reward * entered_false.to(states.dtype)
-        terminal = self.is_terminal(next_states)
-        return select(terminal, torch.full_like(ongoing, self.goal_reward), ongoing), terminal
+        ongoing = self.step_reward + self.false_goal_reward * astype(entered_false, x)
+        next_x, next_y = transposed(s_next)
+        terminal = in_goal(next_x, next_y, next_y <= MIDDLE_WALL_Y, self.true_goals)  # is_terminal
+        reward = xp.where(terminal, xp.full_like(ongoing, self.goal_reward), ongoing)
+        return as_tensor(reward), as_tensor(terminal)
 
     def reward(self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
         """R(s, a, s'): ``[B, 2], [B], [B, 2] -> [B]``."""
@@ -284,19 +281,20 @@ class FloorPositioningTask(Task):
         whose square of half-width h = 0.05 n around the state touches the disc (at least 1).
         Value = n - 1 step rewards, then the goal reward, discounted; terminal states are worth 0.
         """
-        x, y = columns(states)
+        xp = array_namespace(states)
+        x, y = transposed(*as_arrays(xp, states))
         dx, dy = goal_offsets(x, y, y <= MIDDLE_WALL_Y, self.true_goals)
         terminal = dx * dx + dy * dy + GOAL_EPS <= GOAL_RADIUS_SQ  # in_goal, from the same offsets
-        dx, dy = dx.abs(), dy.abs()
-        a, b = torch.maximum(dx, dy), torch.minimum(dx, dy)
+        dx, dy = xp.abs(dx), xp.abs(dy)
+        a, b = xp.maximum(dx, dy), xp.minimum(dx, dy)
         r = math.sqrt(GOAL_RADIUS_SQ - GOAL_EPS)
         # h >= b: the square's nearest point differs from the centre in one axis only: h = a - r;
         # h < b: it is the square's corner: (a - h)^2 + (b - h)^2 = r^2.
-        corner = ((a + b) - torch.sqrt((2 * r**2 - (a - b) ** 2).clamp(min=0))) / 2
-        h = select(a - r >= b, a - r, corner)
-        n = torch.ceil(h / STEP - 1e-6).clamp(min=1)
+        corner = ((a + b) - xp.sqrt((2 * r**2 - (a - b) ** 2).clip(min=0))) / 2
+        h = xp.where(a - r >= b, a - r, corner)
+        n = xp.ceil(h / STEP - 1e-6).clip(min=1)
         value = goal_return(n, self.step_reward, self.goal_reward, self.discount)
-        return select(terminal, torch.zeros_like(value), value)
+        return as_tensor(xp.where(terminal, xp.zeros_like(value), value))
 
 
 def draw_world(ax, problem) -> None:

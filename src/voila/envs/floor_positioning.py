@@ -86,6 +86,13 @@ def in_goal(x, y, lower_floor, goals: Sequence[Sequence[float]]):
     return dx * dx + dy * dy + GOAL_EPS <= GOAL_RADIUS_SQ
 
 
+def _in_own_floors_goal(states, goals: Sequence[Sequence[float]]):
+    """:func:`in_goal` of ``states [B, 2]`` (a tensor or a numpy array) against the goal of each
+    state's own floor: ``-> [B]`` bool, of the kind given."""
+    x, y = transposed(states)
+    return in_goal(x, y, y <= MIDDLE_WALL_Y, goals)
+
+
 def _walls_by_x() -> tuple[tuple[float, tuple[tuple[float, float], ...]], ...]:
     """SHORT_WALLS grouped by their x: ((x, ((y_lo, y_hi), ...)), ...), checked to be taller than
     a move's vertical step (:func:`next_states_of` relies on it)."""
@@ -246,9 +253,8 @@ class FloorPositioningTask(Task):
     def is_terminal(self, next_states: torch.Tensor) -> torch.Tensor:
         """In the true goal of the state's floor: ``[B, 2] -> [B]`` bool."""
         check_states(next_states, 2, "next_states")
-        xp = array_namespace(next_states)
-        x, y = transposed(*as_arrays(xp, next_states))
-        return as_tensor(in_goal(x, y, y <= MIDDLE_WALL_Y, self.true_goals))
+        (s_next,) = as_arrays(array_namespace(next_states), next_states)
+        return as_tensor(_in_own_floors_goal(s_next, self.true_goals))
 
     def reward_and_terminal(
         self, states: torch.Tensor, actions: torch.Tensor, next_states: torch.Tensor
@@ -265,8 +271,7 @@ class FloorPositioningTask(Task):
         entered_false = in_goal(attempted_x, attempted_y, lower, self.false_goals)
         entered_false &= ~in_goal(x, y, lower, self.false_goals)
         ongoing = self.step_reward + self.false_goal_reward * astype(entered_false, x)
-        next_x, next_y = transposed(s_next)
-        terminal = in_goal(next_x, next_y, next_y <= MIDDLE_WALL_Y, self.true_goals)  # is_terminal
+        terminal = _in_own_floors_goal(s_next, self.true_goals)  # is_terminal's test
         reward = xp.where(terminal, xp.full_like(ongoing, self.goal_reward), ongoing)
         return as_tensor(reward), as_tensor(terminal)
 

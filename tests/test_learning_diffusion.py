@@ -195,6 +195,52 @@ def test_distillation_targets_are_reused_only_for_the_teacher_that_made_them(tmp
     assert len(calls) == 2 and not torch.allclose(second, first)
 
 
+
+def test_jittered_distillation_conditions_move_only_the_copies_and_the_moving_dims():
+    """The first copy of each row is the row; the others move by N(0, (jitter std_d)^2) on the
+    continuous and angle dims (angles wrapped), never on static ones; no kinds: nothing moves."""
+    from voila.learning.training import jittered_conditions
+
+    g = torch.Generator().manual_seed(0)
+    c = torch.rand(20000, 3) * torch.tensor([2.0, 6.0, 1.0]) - torch.tensor([0.0, 3.0, 0.0])
+    std = torch.tensor([0.5, 1.0, 2.0])
+    out = jittered_conditions(c, 3, 0.1, std, ("continuous", "angle", "static"), g)
+    assert out.shape == (60000, 3) and torch.equal(out[:20000], c) and torch.equal(out[:, 2], c[:, 2].repeat(3))
+    moved = out[20000:, 0] - c[:, 0].repeat(2)
+    assert abs(float(moved.std()) / 0.05 - 1) < 0.03 and abs(float(moved.mean())) < 0.002
+    turned = torch.remainder(out[20000:, 1] - c[:, 1].repeat(2) + math.pi, 2 * math.pi) - math.pi
+    assert abs(float(turned.std()) / 0.1 - 1) < 0.03
+    assert float(out[:, 1].abs().max()) <= math.pi and float(out[20000:, 1].abs().max()) > 2.9  # wrapped, not clipped
+    assert torch.equal(jittered_conditions(c, 3, 0.1, std, None, g), c.repeat(3, 1))
+    assert torch.equal(jittered_conditions(c, 3, 0.0, std, ("continuous",) * 3, g), c.repeat(3, 1))
+    from voila.learning.config import FAST
+
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="transition_distill_jitter must be a finite sd >= 0"):
+            FAST.override({"transition_distill_jitter": bad})
+
+
+def test_distillation_targets_are_made_again_for_another_jitter(tmp_path, monkeypatch):
+    from voila.learning import training
+    from voila.learning.config import FAST
+    from voila.learning.trainer import save_component
+
+    (tmp_path / "checkpoints").mkdir()
+    teacher = DiffusionSampler(1, 2, 2, width=16, num_layers=2, time_dim=8)
+    c, a = torch.rand(50, 1), torch.randint(2, (50,))
+    teacher.fit_normalizers(c, torch.randn(50, 2))
+    save_component(tmp_path, "m_diffusion", teacher, {"module": teacher.config()})
+    calls = []
+    real = training.ode_targets
+    monkeypatch.setattr(training, "ode_targets", lambda *args, **kw: calls.append(1) or real(*args, **kw))
+    plain = FAST.replace(distill_ode_steps=2, distill_targets_per_row=2)
+    jittered = plain.replace(transition_distill_jitter=0.2)
+    c0 = training._distill_targets(tmp_path, "m_distilled", teacher, c, a, plain, 0, ("continuous",))[0]
+    c1 = training._distill_targets(tmp_path, "m_distilled", teacher, c, a, jittered, 0, ("continuous",))[0]
+    c2 = training._distill_targets(tmp_path, "m_distilled", teacher, c, a, jittered, 0, ("continuous",))[0]
+    assert len(calls) == 2 and torch.equal(c0, c.repeat(2, 1)) and torch.equal(c1, c2)
+    assert torch.equal(c1[:50], c) and not torch.equal(c1[50:], c)
+
 def test_a_robust_normaliser_scales_by_the_core_not_the_outliers():
     from voila.learning.nets import Normalizer
 

@@ -21,8 +21,9 @@ Distillation targets come from 25 DDIM steps (10 under-disperse a noise of 1% of
 Rows where a wall held the state are drawn more often by v_T and f_T: 30x in the fast profile,
 10x in the paper one. A problem's description changes a profile for that problem
 (``ProblemSpec.train_override``: FloorPositioning's fast profile has transition features up to
-0.5 and trains f_T 32,000 steps at lr 2e-3). What each choice was
-worth on FloorPositioning is in the README.
+0.5, trains f_T 32,000 steps at lr 2e-3 and makes half its targets at states jittered ~1 cm off
+the data's rows, ``transition_distill_jitter``). What each choice was worth on FloorPositioning is
+in the README.
 
 ``voila experiment`` merges a problem's ``ProblemSpec.train_override`` into the profile it runs;
 measurements of what each profile gives are in the README.
@@ -81,6 +82,7 @@ class TrainConfig:
     distill_ode_steps: int = 25  # DDIM steps of the teacher when making distillation targets
     distill_targets_per_row: int = 4  # ODE targets per training row, each with a fresh omega
     distill_target_batch: int = 16384  # rows per batched ODE solve
+    transition_distill_jitter: float = 0.0  # f_T's targets after the first per row are the teacher's at s + N(0, jitter^2) on s's continuous and angle dims (normalised units): the student learns the teacher between the data's rows (0: at the rows only)
     likelihood_directions: str = "both"  # InfoNCE normalisation: "observations" (paper), "states", "both"
     likelihood_residual: bool = True  # l also sees r = (x - f_Z(s', a, 0)) / sigma_r, plus q * r^2 (see likelihood.py)
     likelihood_whiten: bool = False  # whiten l's residual with its robust full covariance instead of scaling each dimension (correlated latents, e.g. an image's brightness)
@@ -94,6 +96,9 @@ class TrainConfig:
     def __post_init__(self):
         if self.observation_mean_loss not in MEAN_LOSSES:
             raise ValueError(f"unknown observation_mean_loss {self.observation_mean_loss!r}; known: {', '.join(MEAN_LOSSES)}")
+        if not 0.0 <= self.transition_distill_jitter < float("inf"):
+            raise ValueError(f"transition_distill_jitter must be a finite sd >= 0 (normalised units), "
+                             f"got {self.transition_distill_jitter}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from voila.belief import wrap_angle
 from voila.learning.config import TrainConfig
 from voila.learning.data import Dataset
 from voila.learning.distill import ode_targets
@@ -94,29 +95,48 @@ def boosted_rows(rare: torch.Tensor, boost: float) -> torch.Tensor:
     return torch.cat([every, every[rare].repeat(extra)]) if extra else every
 
 
-def _distill_targets(directory: Path, name: str, teacher, c, a, cfg: TrainConfig, seed: int):
+def jittered_conditions(c: torch.Tensor, k: int, jitter: float, std: torch.Tensor, kinds: tuple[str, ...] | None,
+                        generator: torch.Generator) -> torch.Tensor:
+    """``c [M, C]`` repeated k times, copies 2..k moved by ``N(0, (jitter std_d)^2)`` on the
+    ``continuous`` and ``angle`` dims d (angles wrapped; ``kinds`` None: no dim moves): ``-> [k M, C]``."""
+    c_rep = c.repeat(k, 1)
+    if jitter > 0 and kinds is not None and k > 1:
+        moved = torch.tensor([kind in ("continuous", "angle") for kind in kinds], device=c.device)
+        noise = torch.randn(c_rep.shape[0] - c.shape[0], c.shape[1], generator=generator, device=c.device)
+        c_rep[c.shape[0]:] += noise * (jitter * std.to(c.device) * moved)
+        angles = [d for d, kind in enumerate(kinds) if kind == "angle"]
+        if angles:
+            c_rep[c.shape[0]:, angles] = wrap_angle(c_rep[c.shape[0]:, angles])
+    return c_rep
+
+
+def _distill_targets(directory: Path, name: str, teacher, c, a, cfg: TrainConfig, seed: int,
+                     kinds: tuple[str, ...] | None = None):
     """ODE targets ``(c_rep, a_rep, omega, x_hat_n)`` on c's device, cached in
     ``checkpoints/NAME.targets.safetensors`` and reused only for the same teacher weights (their
-    sha256), ODE steps and rows."""
+    sha256), ODE steps, rows and jitter. ``kinds``: the state kinds of c's dims, where
+    ``cfg.transition_distill_jitter`` moves the conditions (None: targets at the rows)."""
     path = directory / "checkpoints" / f"{name}.targets.safetensors"
     k = cfg.distill_targets_per_row
-    c_rep, a_rep = c.repeat(k, 1), a.repeat(k)
+    jitter = cfg.transition_distill_jitter if kinds is not None else 0.0
+    g = torch.Generator(device=c.device).manual_seed(seed + 17)
+    c_rep, a_rep = jittered_conditions(c, k, jitter, teacher.cond_norm.std, kinds, g), a.repeat(k)
     teacher_name = name.replace("_distilled", "_diffusion")
     teacher_sha = read_json(directory / f"{teacher_name}.json").get("sha256")
     if path.is_file():
         t, info = read_tensors(path, device=c.device)
         if (info.get("ode_steps") == cfg.distill_ode_steps and t["omega"].shape[0] == c_rep.shape[0]
-                and info.get("teacher_sha256") == teacher_sha):
+                and info.get("teacher_sha256") == teacher_sha and float(info.get("jitter", 0.0)) == jitter):
             return c_rep, a_rep, t["omega"], t["x_hat"], float(info["time_s"])
     t0 = time.perf_counter()
-    g = torch.Generator(device=c.device).manual_seed(seed + 17)
     with tqdm(total=c_rep.shape[0], desc=f"{name} ODE targets ({cfg.distill_ode_steps} steps)",
               dynamic_ncols=True, mininterval=1.0) as bar:
         omega, x_hat = ode_targets(teacher.eval(), c_rep, a_rep, cfg.distill_ode_steps, g,
                                    cfg.distill_target_batch, progress=bar)
     elapsed = time.perf_counter() - t0
     write_tensors(path, {"omega": omega, "x_hat": x_hat},
-                  {"ode_steps": cfg.distill_ode_steps, "time_s": elapsed, "teacher_sha256": teacher_sha})
+                  {"ode_steps": cfg.distill_ode_steps, "time_s": elapsed, "teacher_sha256": teacher_sha,
+                   "jitter": jitter})
     return c_rep, a_rep, omega, x_hat, elapsed
 
 
@@ -183,7 +203,8 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
     rows = boosted_rows(held_rows(delta, a, data.num_actions), cfg.transition_held_boost)  # [N'] into the rows
     run("transition_diffusion", td, lambda i, g: td.loss(s[rows[i]], a[rows[i]], delta[rows[i]], g), rows.numel(),
         cfg.transition_diffusion, heldout=with_heldout(lambda g: td.loss(hs, ha, hdelta, g)))
-    _distill(directory, "transition_distilled", td, comps["transition_distilled"], s[rows], a[rows], cfg, run)
+    _distill(directory, "transition_distilled", td, comps["transition_distilled"], s[rows], a[rows], cfg, run,
+             kinds=layout.kinds)
 
     # --- observations: x = o (flattened) or z = E(a, o), condition c = V s' (the view) --------
     view = model_observation_view(meta)
@@ -247,12 +268,14 @@ def train_world_model(data: Dataset, directory: str | Path, cfg: TrainConfig, da
     return summary
 
 
-def _distill(directory, name, teacher, student, c, a, cfg, run):
-    """Targets from the teacher's ODE sampler, then fit the one-step student (L_dist)."""
+def _distill(directory, name, teacher, student, c, a, cfg, run, kinds=None):
+    """Targets from the teacher's ODE sampler, then fit the one-step student (L_dist); ``kinds``:
+    c's state kinds, for the transitions' jitter."""
     target_time = 0.0
     if not component_done(directory, name):
         student.copy_normalizers(teacher)
-        c_rep, a_rep, omega, x_hat, target_time = _distill_targets(directory, name, teacher, c, a, cfg, cfg.seed)
+        c_rep, a_rep, omega, x_hat, target_time = _distill_targets(directory, name, teacher, c, a, cfg, cfg.seed,
+                                                                   kinds)
         c_n = teacher.cond_norm(c_rep)
         loss_fn = lambda i, g: ((student.forward_normalized(c_n[i], a_rep[i], omega[i]) - x_hat[i]) ** 2).mean()  # noqa: E731
         num_rows = c_rep.shape[0]

@@ -440,8 +440,10 @@ def _spec():
         collect_episode_length=1000,
         assess_radii=(0.01, 0.025, 0.05),  # a fifth of a step, half a step, one step
         # f_T's walls (README, "Learned models"): smoother transition features (axes, 0.25 to 0.5
-        # cycles per unit) and a student trained 2x as long at 2x the rate, nearer its teacher
-        train_override={"fast": {"fourier_scale": 0.5, "transition_distilled": {"steps": 32000, "lr": 2e-3}}},
+        # cycles per unit); a student trained 2x as long at 2x the rate, half its targets at states
+        # ~1 cm from the data's rows, so that it follows its teacher between them
+        train_override={"fast": {"fourier_scale": 0.5, "transition_distilled": {"steps": 32000, "lr": 2e-3},
+                                 "transition_distill_jitter": 0.03}},
         held_moves=held_moves,
         observation_twin=observation_twin,
         rsac_options={"reward_embedding": 0},  # the authors' configs/pomdp/vts_floor/rnn.yaml

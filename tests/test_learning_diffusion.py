@@ -265,6 +265,34 @@ def test_turning_on_a_component_a_profile_leaves_out_needs_its_whole_config():
         FAST.override({"nope": 1})
 
 
+@pytest.mark.parametrize("fast", [True, False])
+def test_amp_auto_trains_under_bfloat16_only_where_it_is_fast(tmp_path, monkeypatch, fast):
+    """The paper profile's networks train with ``amp="auto"``: bfloat16 autocast where the device
+    has fast bfloat16 (``ops.bfloat16_is_fast``), float32 elsewhere (on an AVX2 CPU autocast makes
+    a step ~25x slower); the summary says which ran, the loss sees the dtype; bad values refused."""
+    import voila.ops
+    from voila.learning.config import PAPER
+
+    assert {getattr(PAPER, k).amp for k in ("transition_diffusion", "transition_distilled", "observation_diffusion",
+                                             "observation_distilled", "likelihood", "observation_mean")} == {"auto"}
+    monkeypatch.setattr(voila.ops, "bfloat16_is_fast", lambda device="cpu": fast)
+    net = torch.nn.Linear(3, 1)
+    dtypes = []
+
+    def loss(i, gen):
+        out = net(torch.ones(len(i), 3))
+        dtypes.append(out.dtype)
+        return out.float().pow(2).mean()
+
+    cfg = ComponentConfig(width=4, num_layers=1, steps=2, batch_size=4, lr=1e-3, warmup_steps=1, amp="auto")
+    summary = fit("net", net, loss, 8, cfg, tmp_path)
+    assert summary["amp"] is fast and set(dtypes) == {torch.bfloat16 if fast else torch.float32}
+    assert ComponentConfig(width=4, num_layers=1, steps=2, batch_size=4, lr=1e-3, amp=True).uses_amp("cpu")
+    for bad in ("yes", 1, None):
+        with pytest.raises(ValueError, match=r'amp must be true, false or "auto"'):
+            ComponentConfig(width=4, num_layers=1, steps=2, batch_size=4, lr=1e-3, amp=bad)
+
+
 def test_observation_mean_l1_fits_the_median_reading_where_l2_fits_the_mean(tmp_path):
     """x = 3 sin(3c) + N(0, 0.01^2), and 5% of the readings drop out to 5 (a sensor's max range):
     least squares centres mu ~0.1-0.3 above the signal (the mean of the mixture), least absolute

@@ -4,7 +4,9 @@
   5 x 512, distilled samplers 4 x 1024, likelihood 3 x 256, conv autoencoder with a 2 x 512 MLP
   to a 64-D latent). Schedules: 6,000 steps per denoiser, 4,000 per distilled sampler at a
   higher learning rate (1e-3), 300 likelihood steps of B = 256 (65,536 InfoNCE pairs each);
-  bfloat16 autocast for the MLPs.
+  bfloat16 autocast for the MLPs where bfloat16 is fast on the training device (``amp="auto"``:
+  AMX CPUs, bfloat16 GPUs; elsewhere float32, since on an AVX2 CPU autocast makes a step of the
+  5 x 1024 denoiser ~25x slower).
 - ``FAST``: small networks (4 x 256 samplers, 3 x 128 likelihood) and short schedules, sized
   for a 2-core CPU (the whole of ``voila train`` in minutes on a small problem) and for
   planning, which calls f_T, f_Z and l on 10^4-10^5 rows many times a second, so small
@@ -47,9 +49,19 @@ class ComponentConfig:
     warmup_steps: int = 200  # linear warm-up steps
     weight_decay: float = 0.0  # AdamW weight decay
     grad_clip: float = 1.0  # max global gradient norm
-    amp: bool = False  # bfloat16 autocast on the training device (AMX on recent Intel CPUs); weights stay float32
+    amp: bool | str = False  # bfloat16 autocast on the training device (weights stay float32): True, False, or "auto" = where bfloat16 is fast there (ops.bfloat16_is_fast)
     ema: float = 0.0  # decay of an exponential moving average of the weights, kept and saved in their place (0: the last step's weights)
     keep_best: bool = False  # early stopping: save the weights of the lowest held-out loss among the log rows instead of the last step's
+
+    def __post_init__(self):
+        if not (isinstance(self.amp, bool) or self.amp == "auto"):
+            raise ValueError(f"amp must be true, false or \"auto\" (bfloat16 autocast where it is fast), got {self.amp!r}")
+
+    def uses_amp(self, device: "torch.device | str") -> bool:
+        """Whether this network trains under bfloat16 autocast on ``device``."""
+        from voila.ops import bfloat16_is_fast
+
+        return bfloat16_is_fast(device) if self.amp == "auto" else self.amp
 
 
 MEAN_LOSSES = ("l2", "l1")  # mu's fits: least squares (conditional mean), least absolute deviations (conditional median)
@@ -141,13 +153,13 @@ class TrainConfig:
 
 PAPER = TrainConfig(
     profile="paper",
-    transition_diffusion=ComponentConfig(width=1024, num_layers=5, steps=6000, batch_size=1024, lr=3e-4, amp=True),
-    transition_distilled=ComponentConfig(width=1024, num_layers=4, steps=4000, batch_size=1024, lr=1e-3, amp=True),
-    observation_diffusion=ComponentConfig(width=512, num_layers=5, steps=6000, batch_size=1024, lr=3e-4, amp=True),
-    observation_distilled=ComponentConfig(width=1024, num_layers=4, steps=4000, batch_size=1024, lr=1e-3, amp=True),
-    likelihood=ComponentConfig(width=256, num_layers=3, steps=300, batch_size=256, lr=3e-4, warmup_steps=50, amp=True),
+    transition_diffusion=ComponentConfig(width=1024, num_layers=5, steps=6000, batch_size=1024, lr=3e-4, amp="auto"),
+    transition_distilled=ComponentConfig(width=1024, num_layers=4, steps=4000, batch_size=1024, lr=1e-3, amp="auto"),
+    observation_diffusion=ComponentConfig(width=512, num_layers=5, steps=6000, batch_size=1024, lr=3e-4, amp="auto"),
+    observation_distilled=ComponentConfig(width=1024, num_layers=4, steps=4000, batch_size=1024, lr=1e-3, amp="auto"),
+    likelihood=ComponentConfig(width=256, num_layers=3, steps=300, batch_size=256, lr=3e-4, warmup_steps=50, amp="auto"),
     autoencoder=ComponentConfig(width=512, num_layers=2, steps=5000, batch_size=128, lr=3e-4),
-    observation_mean=ComponentConfig(width=512, num_layers=4, steps=8000, batch_size=1024, lr=2e-3, amp=True),
+    observation_mean=ComponentConfig(width=512, num_layers=4, steps=8000, batch_size=1024, lr=2e-3, amp="auto"),
     distill_ode_steps=25,
     distill_targets_per_row=2,
     fourier_features=128,

@@ -109,9 +109,9 @@ def fit(
     ``heldout_loss`` in every log row (its generator seeded alike each time, so rows compare).
     Runs on the device of ``module``'s parameters (batch indices and noise are drawn there; the
     tensors ``loss_fn`` indexes must live there too), under bfloat16 autocast for that device
-    type when ``cfg.amp``. With ``cfg.ema`` > 0 an exponential moving average of the weights is
-    kept (and checkpointed) beside them and saved in their place at the end (the logged held-out
-    losses are the current weights'). With ``cfg.keep_best`` (and ``heldout``) the weights of the
+    type where ``cfg.uses_amp(device)`` (recorded as the summary's ``amp``). With ``cfg.ema`` > 0
+    an exponential moving average of the weights is kept (and checkpointed) beside them and saved
+    in their place at the end (the logged held-out losses are the current weights'). With ``cfg.keep_best`` (and ``heldout``) the weights of the
     lowest held-out loss among the log rows are kept (and checkpointed) and saved instead of the
     last step's: early stopping for a network that fits its training rows more closely than new
     ones. Saves ``NAME.safetensors`` / ``NAME.json`` (with ``meta``) at the end.
@@ -160,6 +160,7 @@ def fit(
 
     module.train()
     device = next(module.parameters()).device
+    amp = cfg.uses_amp(device)
     g = torch.Generator(device=device)
     t0 = time.perf_counter()
     last_ckpt = t0
@@ -173,7 +174,7 @@ def fit(
             for group in opt.param_groups:
                 group["lr"] = lr_at(step, cfg)
             idx = torch.randint(num_rows, (cfg.batch_size,), generator=g, device=device)
-            with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=cfg.amp):
+            with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
                 loss = loss_fn(idx, g)
             loss = loss.float()
             if not bool(torch.isfinite(loss)):
@@ -194,7 +195,7 @@ def fit(
                 row = {"step": step + 1, "loss": value, "loss_ema": running, "lr": lr_at(step, cfg),
                        "elapsed_s": round(elapsed, 3)}
                 if heldout is not None:
-                    row["heldout_loss"] = _heldout_loss(module, heldout, device, cfg.amp, seed)
+                    row["heldout_loss"] = _heldout_loss(module, heldout, device, amp, seed)
                     if cfg.keep_best and row["heldout_loss"] < best["loss"]:
                         best.update(loss=row["heldout_loss"], step=step + 1,
                                     state={k: v.detach().clone() for k, v in module.state_dict().items()})
@@ -216,7 +217,7 @@ def fit(
     module.eval()
     elapsed = elapsed_before + time.perf_counter() - t0
     summary = {"component": name, "steps": cfg.steps, "train_time_s": round(elapsed, 3),
-               "final_loss_ema": running}
+               "final_loss_ema": running, "amp": amp}
     if cfg.keep_best:
         summary.update(best_heldout_loss=best["loss"], best_step=best["step"])
     save_component(directory, name, module, {**(meta or {}), "training": summary})

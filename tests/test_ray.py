@@ -64,9 +64,13 @@ def test_a_killed_worker_is_restarted_and_its_episode_retried_once(cluster, prob
     killed = {}
 
     def kill_one_mid_episode():
-        deadline = time.monotonic() + 60
+        # the workers' start (a process each, importing torch) took over 60 s on this 2-core machine
+        # while a training used both cores; the evaluation waits for them however long it takes
+        deadline = time.monotonic() + 600
         while not runner.worker_pids and time.monotonic() < deadline:
             time.sleep(0.05)
+        if not runner.worker_pids:
+            return  # reported below: no worker started
         time.sleep(0.2)  # an episode takes about a second: the worker is inside its first one
         killed["pid"] = runner.worker_pids[0]
         killed["logged_before"] = log.read_text().count('"episode"') if log.exists() else 0
@@ -77,6 +81,7 @@ def test_a_killed_worker_is_restarted_and_its_episode_retried_once(cluster, prob
     killer.start()
     results = evaluate(problem, slow, json_path=tmp_path / "slow.json", progress=False, runner=runner)
     killer.join()
+    assert killed, "no Ray worker started within 600 s"
     assert killed["logged_before"] == 0  # the kill came before any episode had finished
     with pytest.raises(ProcessLookupError):
         os.kill(killed["pid"], 0)  # that process is gone

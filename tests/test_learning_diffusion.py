@@ -195,7 +195,6 @@ def test_distillation_targets_are_reused_only_for_the_teacher_that_made_them(tmp
     assert len(calls) == 2 and not torch.allclose(second, first)
 
 
-
 def test_jittered_distillation_conditions_move_only_the_copies_and_the_moving_dims():
     """The first copy of each row is the row; the others move by N(0, (jitter std_d)^2) on the
     continuous and angle dims (angles wrapped), never on static ones; no kinds: nothing moves."""
@@ -240,6 +239,7 @@ def test_distillation_targets_are_made_again_for_another_jitter(tmp_path, monkey
     c2 = training._distill_targets(tmp_path, "m_distilled", teacher, c, a, jittered, 0, ("continuous",))[0]
     assert len(calls) == 2 and torch.equal(c0, c.repeat(2, 1)) and torch.equal(c1, c2)
     assert torch.equal(c1[:50], c) and not torch.equal(c1[50:], c)
+
 
 def test_a_robust_normaliser_scales_by_the_core_not_the_outliers():
     from voila.learning.nets import Normalizer

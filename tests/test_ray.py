@@ -77,7 +77,7 @@ def test_a_killed_worker_is_restarted_and_its_episode_retried_once(cluster, prob
         os.kill(killed["pid"], signal.SIGKILL)
 
     log = tmp_path / "slow.json.episodes.jsonl"
-    killer = threading.Thread(target=kill_one_mid_episode)
+    killer = threading.Thread(target=kill_one_mid_episode, daemon=True)  # never holds up the exit
     killer.start()
     results = evaluate(problem, slow, json_path=tmp_path / "slow.json", progress=False, runner=runner)
     killer.join()

@@ -111,10 +111,10 @@ def fit(
     tensors ``loss_fn`` indexes must live there too), under bfloat16 autocast for that device
     type where ``cfg.uses_amp(device)`` (recorded as the summary's ``amp``). With ``cfg.ema`` > 0
     an exponential moving average of the weights is kept (and checkpointed) beside them and saved
-    in their place at the end (the logged held-out losses are the current weights'). With ``cfg.keep_best`` (and ``heldout``) the weights of the
-    lowest held-out loss among the log rows are kept (and checkpointed) and saved instead of the
-    last step's: early stopping for a network that fits its training rows more closely than new
-    ones. Saves ``NAME.safetensors`` / ``NAME.json`` (with ``meta``) at the end.
+    in their place at the end (the logged held-out losses are the current weights'). With
+    ``cfg.keep_best`` (and ``heldout``) the weights of the lowest held-out loss among the log rows
+    are kept (and checkpointed) and saved instead of the last step's: early stopping for a network
+    that fits its training rows more closely than new ones. Saves ``NAME.safetensors`` / ``NAME.json`` (with ``meta``) at the end.
     """
     directory = Path(directory)
     ckpt = directory / "checkpoints" / f"{name}.ckpt.safetensors"
